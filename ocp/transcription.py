@@ -1,0 +1,359 @@
+"""Multiple-shooting transcription of a :class:`~ocp.problem.Problem` into a parametric NLP.
+
+Layout (stage-wise, so HPIPM and fatrop can see the optimal-control structure)::
+
+    w = [x_0, (T_0), u_0, x_1, (T_1), u_1, ..., x_N, (T_N)]
+    p = [x0 (nx), r_0, ..., r_N (n_ref each)]
+    g = [gap_0, x_0 - x0, h(x_0, u_0), sub_0,  gap_1, h_1, sub_1, ...,  h_N(x_N, r_N)]
+
+with ``gap_k = x_{k+1} - F(x_k, u_k, dt)`` and ``sub_k`` the bounded components of the states
+at the inner sub-steps of F (``bound_substeps``). With ``free_time`` the horizon is carried as a
+constant extra state T_k (``T_{k+1} - T_k = 0`` is part of the gap), not as one variable at
+the end of w: a single T would couple every stage and break the banded structure that HPIPM
+and fatrop rely on. The stage cost is integrated by the rectangle rule ``dt * l(x_k, u_k, r_k)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+
+from .integrators import make_step
+from .problem import Problem
+
+__all__ = ["MultipleShooting", "Transcription", "transcribe"]
+
+_INTEGRATORS = ("rk4", "collocation")
+
+
+def _frozen(a: Any, dtype: Any = float) -> np.ndarray:
+    arr = np.array(a, dtype=dtype)
+    arr.flags.writeable = False
+    return arr
+
+
+@dataclass(frozen=True, kw_only=True)
+class MultipleShooting:
+    """Options of the multiple-shooting transcription.
+
+    Parameters
+    ----------
+    integrator : {"rk4", "collocation"}
+        Step over one interval: explicit RK4, or Radau-IIA collocation (degree 3) solved by a
+        rootfinder inside the step (that one cannot be expanded to SX: needs ``expand=False``).
+    substeps : int
+        Integrator sub-steps per shooting interval, >= 1.
+    bound_substeps : bool
+        Also impose the finite state bounds at the inner sub-step states, so the trajectory
+        stays inside its bounds between nodes, not only at them.
+    expand : bool
+        Expand the NLP to SX when the solver is built (faster evaluation).
+    """
+
+    integrator: Literal["rk4", "collocation"] = "rk4"
+    substeps: int = 2
+    bound_substeps: bool = True
+    expand: bool = True
+
+    def __post_init__(self) -> None:
+        if self.integrator not in _INTEGRATORS:
+            raise ValueError(f"integrator={self.integrator!r} is not allowed; "
+                             f"choose one of {_INTEGRATORS}")
+        if isinstance(self.substeps, bool) or not isinstance(self.substeps, int) \
+                or self.substeps < 1:
+            raise ValueError(f"substeps={self.substeps!r} is not allowed; use an int >= 1")
+        for name in ("bound_substeps", "expand"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name}={getattr(self, name)!r} is not allowed; use a bool")
+        if self.integrator == "collocation" and self.expand:
+            raise ValueError("expand=True is not allowed with integrator='collocation' (its "
+                             "rootfinder has no SX form); pass expand=False")
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Transcription:
+    """The NLP ``min f(w, p) s.t. lbw <= w <= ubw, lbg <= g(w, p) <= ubg`` and its layout.
+
+    Built by :func:`transcribe`; do not construct directly. Arrays are read-only.
+
+    Attributes
+    ----------
+    problem, method : Problem, MultipleShooting
+        What was transcribed, and how.
+    nlp : dict
+        ``{"x": w, "p": p, "f": f, "g": g}`` as MX, for ``casadi.nlpsol``.
+    step : casadi.Function
+        The discrete step ``F(x0, u, p=dt) -> (xf, xs)``.
+    lbw, ubw, lbg, ubg : numpy.ndarray
+        Bounds of w and g (x0 enters through ``g``, so these never change between solves).
+    equality : numpy.ndarray of bool
+        Which rows of g are equalities (``lbg == ubg``), for fatrop.
+    x_index, u_index : numpy.ndarray of int
+        (N+1, nx) and (N, nu) positions of x_k and u_k in w.
+    t_index : numpy.ndarray of int or None
+        (N+1,) positions of the horizon copies T_k in w (free time only).
+    stage_nx, stage_nu, stage_ng : tuple of int
+        Per-stage structure (length N+1) as HPIPM wants it (``stage_nu[N] == 0``).
+    residual_size : int
+        Length of the stacked least-squares residual (0 without residuals).
+    """
+
+    problem: Problem
+    method: MultipleShooting
+    nlp: dict
+    step: ca.Function
+    f_other: ca.MX
+    residual_expr: ca.MX
+    lbw: np.ndarray
+    ubw: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    equality: np.ndarray
+    x_index: np.ndarray
+    u_index: np.ndarray
+    t_index: np.ndarray | None
+    stage_nx: tuple[int, ...]
+    stage_nu: tuple[int, ...]
+    stage_ng: tuple[int, ...]
+    residual_size: int
+
+    @property
+    def nw(self) -> int:
+        """Number of decision variables."""
+        return self.lbw.size
+
+    @property
+    def ng(self) -> int:
+        """Number of constraints."""
+        return self.lbg.size
+
+    @property
+    def np(self) -> int:
+        """Number of parameters, nx + (N+1) n_ref."""
+        return self.problem.model.nx + (self.problem.intervals + 1) * self.problem.n_ref
+
+    # --- NLP functions for solvers and real-time iterations (MX; expand them if wanted) ---
+    @cached_property
+    def f_function(self) -> ca.Function:
+        """``nlp_f(x, p) -> f``."""
+        return ca.Function("nlp_f", [self.nlp["x"], self.nlp["p"]], [self.nlp["f"]],
+                           ["x", "p"], ["f"])
+
+    @cached_property
+    def g_function(self) -> ca.Function:
+        """``nlp_g(x, p) -> g``, gaps and constraints in stage order."""
+        return ca.Function("nlp_g", [self.nlp["x"], self.nlp["p"]], [self.nlp["g"]],
+                           ["x", "p"], ["g"])
+
+    @cached_property
+    def jac_g_function(self) -> ca.Function:
+        """``nlp_jac_g(x, p) -> (g, jac_g_x)``."""
+        w, p, g = self.nlp["x"], self.nlp["p"], self.nlp["g"]
+        return ca.Function("nlp_jac_g", [w, p], [g, ca.jacobian(g, w)],
+                           ["x", "p"], ["g", "jac_g_x"])
+
+    @cached_property
+    def grad_f_function(self) -> ca.Function:
+        """``nlp_grad_f(x, p) -> (f, grad_f_x)``."""
+        w, p, f = self.nlp["x"], self.nlp["p"], self.nlp["f"]
+        return ca.Function("nlp_grad_f", [w, p], [f, ca.gradient(f, w)],
+                           ["x", "p"], ["f", "grad_f_x"])
+
+    @cached_property
+    def residual_function(self) -> ca.Function:
+        """``nlp_res(x, p) -> (res, jac_res_x)``: f = 1/2 |res|^2 + (the non-least-squares rest)."""
+        w, p, r = self.nlp["x"], self.nlp["p"], self.residual_expr
+        return ca.Function("nlp_res", [w, p], [r, ca.jacobian(r, w)],
+                           ["x", "p"], ["res", "jac_res_x"])
+
+    @cached_property
+    def hess_gauss_newton(self) -> ca.Function:
+        """``nlp_hess_l(x, p, lam_f, lam_g) -> triu_hess_gamma_x_x``, Gauss-Newton.
+
+        ``lam_f (J'J + hess f_other)`` with J the residual Jacobian: exact for the
+        least-squares part up to the residual curvature, exact for the rest of the cost,
+        and constraint curvature dropped.
+        """
+        w, p = self.nlp["x"], self.nlp["p"]
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", self.ng)
+        jac = ca.jacobian(self.residual_expr, w)
+        hess = ca.mtimes(jac.T, jac) + ca.hessian(self.f_other, w)[0]
+        return ca.Function("nlp_hess_l", [w, p, lam_f, lam_g], [ca.triu(lam_f * hess)],
+                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+
+    # --- packing ---
+    def parameters(self, x0: np.ndarray, refs: np.ndarray | None = None) -> np.ndarray:
+        """Stack x0 (nx,) and refs (N+1, n_ref) into p; refs of shape (n_ref,) are held."""
+        pr = self.problem
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (pr.model.nx,):
+            raise ValueError(f"x0 has shape {x0.shape}; ({pr.model.nx},) is required")
+        if not np.isfinite(x0).all():
+            raise ValueError(f"x0={x0.tolist()} is not finite")
+        if pr.n_ref == 0:
+            if refs is not None and np.size(refs) != 0:
+                raise ValueError(f"refs given with shape {np.shape(refs)} but n_ref=0")
+            return x0
+        if refs is None:
+            raise ValueError(f"refs are required: the problem has n_ref={pr.n_ref}")
+        refs = np.asarray(refs, dtype=float)
+        if refs.shape == (pr.n_ref,):
+            refs = np.broadcast_to(refs, (pr.intervals + 1, pr.n_ref))
+        if refs.shape != (pr.intervals + 1, pr.n_ref):
+            raise ValueError(f"refs has shape {refs.shape}; ({pr.intervals + 1}, {pr.n_ref}) "
+                             f"or ({pr.n_ref},) is required")
+        if not np.isfinite(refs).all():
+            raise ValueError("refs contain NaN or inf")
+        return np.concatenate([x0, refs.ravel()])
+
+    def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """Split w into x (N+1, nx), u (N, nu) and the horizon T (s)."""
+        w = np.asarray(w, dtype=float).ravel()
+        T = float(w[self.t_index[0]]) if self.t_index is not None else self.problem.horizon
+        return w[self.x_index], w[self.u_index], T
+
+    def pack(self, x: np.ndarray, u: np.ndarray, T: float | None = None) -> np.ndarray:
+        """Inverse of :meth:`unpack`; T defaults to the problem's horizon."""
+        w = np.empty(self.nw)
+        w[self.x_index] = x
+        w[self.u_index] = u
+        if self.t_index is not None:
+            w[self.t_index] = self.problem.horizon if T is None else T
+        return w
+
+    def initial_guess(self, x0: np.ndarray, x_target: np.ndarray | None = None,
+                      T: float | None = None) -> np.ndarray:
+        """States linearly interpolated from x0 to x_target (default x0), zero controls."""
+        x0 = np.asarray(x0, dtype=float)
+        x1 = x0 if x_target is None else np.asarray(x_target, dtype=float)
+        s = np.linspace(0.0, 1.0, self.problem.intervals + 1)[:, None]
+        u = np.zeros((self.problem.intervals, self.problem.model.nu))
+        return self.pack((1 - s) * x0 + s * x1, u, T)
+
+
+def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Transcription:
+    """Transcribe ``problem`` by multiple shooting; see the module docstring for the layout.
+
+    Parameters
+    ----------
+    problem : Problem
+        The continuous problem.
+    method : MultipleShooting, optional
+        Transcription options (defaults: RK4, 2 sub-steps, bounded sub-steps).
+
+    Returns
+    -------
+    Transcription
+        The parametric NLP, its bounds and its layout.
+    """
+    method = MultipleShooting() if method is None else method
+    if not isinstance(problem, Problem) or not isinstance(method, MultipleShooting):
+        raise ValueError("transcribe takes a Problem and a MultipleShooting")
+    pr, m = problem, problem.model
+    N, nx, nu, nr, ft = pr.intervals, m.nx, m.nu, pr.n_ref, pr.free_time
+    nxa = nx + int(ft)  # stage state size: x_k and, with free time, T_k
+    ns = nxa + nu
+    nw = N * ns + nxa
+
+    w = ca.MX.sym("w", nw)
+    p = ca.MX.sym("p", nx + (N + 1) * nr)
+    stages = ca.reshape(w[: N * ns], ns, N)
+    xa = ca.horzcat(stages[:nxa, :], w[N * ns:])
+    X, U = xa[:nx, :], stages[nxa:, :]
+    R = ca.reshape(p[nx:], nr, N + 1)
+    if ft:
+        Tk = xa[nx, :]
+        dt = Tk[:, :N] / N
+        T_total = Tk[0, N]
+    else:
+        dt = ca.MX(pr.horizon / N)
+        T_total = ca.MX(pr.horizon)
+
+    step = make_step(m.f, nx, nu, method.integrator, method.substeps)
+    xf, xs = step.map(N)(X[:, :N], U, ca.repmat(dt, 1, N) if not ft else dt)
+    gap = xa[:, 1:] - (ca.vertcat(xf, Tk[:, :N]) if ft else xf)
+
+    # Stage-local constraint rows (columns are stages k = 0..N-1).
+    blocks, lo_rows, hi_rows = [gap], [np.zeros(nxa)], [np.zeros(nxa)]
+    xs_sym, u_sym, r_sym = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("r", nr)
+    if pr.n_path:
+        h = ca.Function("h", [xs_sym, u_sym], [ca.SX(pr.path_constraints(xs_sym, u_sym))])
+        blocks.append(h.map(N)(X[:, :N], U))
+        lo_rows.append(pr.lbg)
+        hi_rows.append(pr.ubg)
+    bounded = np.flatnonzero(np.isfinite(pr.lbx) | np.isfinite(pr.ubx))
+    n_inner = method.substeps - 1
+    if method.bound_substeps and n_inner and bounded.size:
+        # xs is nx x (N * n_inner); regroup so stage k's inner states form column k.
+        sub = ca.reshape(xs[bounded.tolist(), :], bounded.size * n_inner, N)
+        blocks.append(sub)
+        lo_rows.append(np.tile(pr.lbx[bounded], n_inner))
+        hi_rows.append(np.tile(pr.ubx[bounded], n_inner))
+    G = ca.vertcat(*blocks)
+    lo_stage, hi_stage = np.concatenate(lo_rows), np.concatenate(hi_rows)
+    init = X[:, 0] - p[:nx]
+    g_parts = [G[:nxa, 0], init, G[nxa:, 0], ca.vec(G[:, 1:])]
+    lbg = [lo_stage[:nxa], np.zeros(nx), lo_stage[nxa:], np.tile(lo_stage, N - 1)]
+    ubg = [hi_stage[:nxa], np.zeros(nx), hi_stage[nxa:], np.tile(hi_stage, N - 1)]
+    if pr.n_terminal:
+        hN = ca.Function("hN", [xs_sym, r_sym], [ca.SX(pr.terminal_constraints(xs_sym, r_sym))])
+        g_parts.append(hN(X[:, N], R[:, N]))
+        lbg.append(pr.lbg_terminal)
+        ubg.append(pr.ubg_terminal)
+    g = ca.vertcat(*g_parts)
+    lbg_a, ubg_a = np.concatenate(lbg), np.concatenate(ubg)
+
+    # Cost: f = 1/2 |res|^2 + f_other.
+    f_other = ca.MX(0)
+    if pr.stage_cost is not None:
+        lf = ca.Function("l", [xs_sym, u_sym, r_sym], [pr.stage_cost(xs_sym, u_sym, r_sym)])
+        f_other += ca.sum2(dt * lf.map(N)(X[:, :N], U, R[:, :N])) if ft else \
+            dt * ca.sum2(lf.map(N)(X[:, :N], U, R[:, :N]))
+    if pr.terminal_cost is not None:
+        vf = ca.Function("V", [xs_sym, r_sym], [pr.terminal_cost(xs_sym, r_sym)])
+        f_other += vf(X[:, N], R[:, N])
+    if pr.time_cost:
+        f_other += pr.time_cost * T_total
+    res = []
+    if pr.stage_residual is not None:
+        rf = ca.Function("res", [xs_sym, u_sym, r_sym],
+                         [ca.SX(pr.stage_residual(xs_sym, u_sym, r_sym))])
+        stage_res = rf.map(N)(X[:, :N], U, R[:, :N])
+        res.append(ca.vec(stage_res * ca.repmat(ca.sqrt(dt), stage_res.size1(), 1 if ft else N)))
+    if pr.terminal_residual is not None:
+        rN = ca.Function("resN", [xs_sym, r_sym],
+                         [ca.SX(pr.terminal_residual(xs_sym, r_sym))])
+        res.append(rN(X[:, N], R[:, N]))
+    residual = ca.vertcat(*res) if res else ca.MX(0, 1)
+    f = 0.5 * ca.sumsqr(residual) + f_other
+
+    # Bounds on w, and the layout.
+    offs = np.arange(N + 1) * ns
+    x_index = offs[:, None] + np.arange(nx)
+    u_index = offs[:N, None] + nxa + np.arange(nu)
+    t_index = offs + nx if ft else None
+    lbw, ubw = np.empty(nw), np.empty(nw)
+    lbw[x_index], ubw[x_index] = pr.lbx, pr.ubx
+    # x_0 is fixed by the x_0 - x0 = 0 row; not bounding it keeps a measured x0 that is
+    # marginally outside the bounds feasible.
+    lbw[x_index[0]], ubw[x_index[0]] = -np.inf, np.inf
+    lbw[u_index], ubw[u_index] = pr.lbu, pr.ubu
+    if ft:
+        lbw[t_index], ubw[t_index] = pr.time_bounds
+    n_stage = lo_stage.size - nxa
+    stage_ng = (nx + n_stage,) + (n_stage,) * (N - 1) + (pr.n_terminal,)
+
+    return Transcription(
+        problem=pr, method=method, nlp={"x": w, "p": p, "f": f, "g": g}, step=step,
+        f_other=f_other, residual_expr=residual,
+        lbw=_frozen(lbw), ubw=_frozen(ubw), lbg=_frozen(lbg_a), ubg=_frozen(ubg_a),
+        equality=_frozen(lbg_a == ubg_a, bool),
+        x_index=_frozen(x_index, int), u_index=_frozen(u_index, int),
+        t_index=None if t_index is None else _frozen(t_index, int),
+        stage_nx=(nxa,) * (N + 1), stage_nu=(nu,) * N + (0,), stage_ng=stage_ng,
+        residual_size=int(residual.numel()),
+    )
