@@ -112,7 +112,11 @@ def _nlpsol_options(tr: Transcription, o: SolverOptions, warm: bool) -> dict:
     else:
         if o.qpsol == "hpipm":
             qp = {"N": tr.problem.intervals, "nx": list(tr.stage_nx), "nu": list(tr.stage_nu),
-                  "ng": list(tr.stage_ng), "error_on_fail": False}
+                  "ng": list(tr.stage_ng), "error_on_fail": False,
+                  # HPIPM's default QP tolerances (1e-6..1e-8) are looser than the NLP's;
+                  # inexact QP steps then stall the line search.
+                  "hpipm": {"mode": "robust", "iter_max": 100,
+                            **{f"res_{k}_max": 0.1 * o.tol for k in "gbdm"}}}
         else:
             qp = {"print_iter": False, "print_header": False, "print_info": False,
                   "error_on_fail": False}
