@@ -60,10 +60,7 @@ def make_step(f: ca.Function, nx: int, nu: int, integrator: IntegratorName = "rk
     colloc = _collocation_substep(f, nx, nu) if integrator == "collocation" else None
     xk, inner = x0, []
     for j in range(substeps):
-        if colloc is None:
-            xk = _rk4_substep(f, xk, u, h)
-        else:
-            xk = colloc(x0=xk, u=u, p=h)["xf"]
+        xk = _rk4_substep(f, xk, u, h) if colloc is None else colloc(x0=xk, u=u, p=h)["xf"]
         if j < substeps - 1:
             inner.append(xk)
     xs = ca.horzcat(*inner) if inner else ca.MX(nx, 0)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from numbers import Real
 from typing import Any, Protocol
 
 import casadi as ca
@@ -147,7 +148,7 @@ class Problem:
         if m.f.size_in(0) != (nx, 1) or m.f.size_in(1) != (nu, 1) or m.f.size_out(0) != (nx, 1):
             raise ValueError(f"model.f has inputs {m.f.size_in(0)}, {m.f.size_in(1)} and "
                              f"output {m.f.size_out(0)}; ({nx},1), ({nu},1) -> ({nx},1) required")
-        if not (isinstance(self.horizon, int | float) and np.isfinite(self.horizon)
+        if not (isinstance(self.horizon, Real) and np.isfinite(self.horizon)
                 and self.horizon > 0):
             raise ValueError(f"horizon={self.horizon!r} is not allowed; use a finite T > 0 (s)")
         if isinstance(self.intervals, bool) or not isinstance(self.intervals, int | np.integer) \
@@ -158,10 +159,12 @@ class Problem:
         if not isinstance(self.free_time, bool):
             raise ValueError(f"free_time={self.free_time!r} is not allowed; use True or False")
         if not (np.isfinite(self.time_cost) and self.time_cost >= 0):
-            raise ValueError(f"time_cost={self.time_cost!r} is not allowed; use a finite value >= 0")
+            raise ValueError(f"time_cost={self.time_cost!r} is not allowed; "
+                             "use a finite value >= 0")
         tmin, tmax = (float(v) for v in self.time_bounds)
         if not (0 < tmin <= tmax):
-            raise ValueError(f"time_bounds={self.time_bounds!r} is not allowed; need 0 < tmin <= tmax")
+            raise ValueError(f"time_bounds={self.time_bounds!r} is not allowed; "
+                             "need 0 < tmin <= tmax")
         if self.free_time and not (tmin <= self.horizon <= tmax):
             raise ValueError(f"horizon={self.horizon} (the initial guess of T) is outside "
                              f"time_bounds={self.time_bounds}")

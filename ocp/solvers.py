@@ -113,10 +113,11 @@ def _nlpsol_options(tr: Transcription, o: SolverOptions, warm: bool) -> dict:
         if o.qpsol == "hpipm":
             qp = {"N": tr.problem.intervals, "nx": list(tr.stage_nx), "nu": list(tr.stage_nu),
                   "ng": list(tr.stage_ng), "error_on_fail": False,
-                  # HPIPM's default QP tolerances (1e-6..1e-8) are looser than the NLP's;
-                  # inexact QP steps then stall the line search.
-                  "hpipm": {"mode": "robust", "iter_max": 100,
-                            **{f"res_{k}_max": 0.1 * o.tol for k in "gbdm"}}}
+                  # HPIPM's default QP tolerances are looser than the NLP's, and inexact QP
+                  # steps stall the SQP line search; tolerances below 1e-8 are rarely
+                  # reached and make HPIPM run to iter_max (measured 3 ms -> 15-50 ms).
+                  "hpipm": {"mode": "balance", "iter_max": 50,
+                            **{f"res_{k}_max": max(o.tol, 1e-8) for k in "gbdm"}}}
         else:
             qp = {"print_iter": False, "print_header": False, "print_info": False,
                   "error_on_fail": False}
@@ -248,10 +249,7 @@ def build_solver(transcription: Transcription, options: SolverOptions | None = N
         raise ValueError("hessian='gauss-newton' is not allowed: the problem has no "
                          "stage_residual or terminal_residual")
     start = time.perf_counter()
-    if tr.method.expand:
-        nlp = _expanded_nlp(tr)
-    else:
-        nlp = dict(tr.nlp)
+    nlp = _expanded_nlp(tr) if tr.method.expand else dict(tr.nlp)
     plugin = "sqpmethod" if o.solver == "sqp" else o.solver
     cold = ca.nlpsol("ocp_" + o.solver, plugin, nlp, _nlpsol_options(tr, o, warm=False))
     warm = cold

@@ -1,0 +1,20 @@
+"""The ``sphererobot`` console script: the model's commands plus planning and MPC."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+
+from sphererobot.cli import run
+
+__all__ = ["main"]
+
+
+def commands() -> list:
+    """Registration functions of the commands this layer adds to the model's parser."""
+    return []
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Entry point of ``sphererobot``."""
+    sys.exit(run(argv, extra=commands()))
