@@ -242,7 +242,7 @@ class SphereRobot:
         for i, di in enumerate(d):
             if not p.rail_min - tol <= di <= p.rail_max + tol:
                 raise ValueError(
-                    f"d{i + 1}={di!r} is outside the rail range [{p.rail_min}, {p.rail_max}] m"
+                    f"d{i + 1}={float(di)!r} is outside the rail range [{p.rail_min}, {p.rail_max}] m"
                 )
 
     def state_from_euler(self, q, rates) -> np.ndarray:

@@ -52,8 +52,15 @@ class SimulationResult:
 
     @property
     def energy_drift(self) -> float:
-        """Largest ``|E(t) - E(0)| / |E(0)|`` (absolute where ``E(0) = 0``)."""
-        scale = abs(self.energy[0]) if abs(self.energy[0]) > 0 else 1.0
+        """Largest ``|E(t) - E(0)|`` relative to ``max(|E(0)|, (M + 4 m) g R)``.
+
+        The floor ``(M + 4 m) g R`` (the robot's weight times its radius) keeps the figure
+        meaningful where the energy happens to be near zero, as at rest with balanced masses.
+        """
+        p = self.params
+        floor = (p.get("shell_mass", 0) + 4 * p.get("moving_mass", 0)) * p.get("gravity", 0) * (
+            p.get("radius", 0))
+        scale = max(abs(self.energy[0]), floor) or 1.0
         return float(np.max(np.abs(self.energy - self.energy[0])) / scale)
 
     @property
