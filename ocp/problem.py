@@ -13,6 +13,8 @@ where ``r`` is a time-varying reference that, like ``x0``, is given at solve tim
 
 from __future__ import annotations
 
+import inspect
+
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from numbers import Real
@@ -92,10 +94,12 @@ class Problem:
         Mayer term V evaluated at x_N with r_N.
     terminal_residual : callable ``(x, r) -> vector``, optional
         Least-squares Mayer term ``1/2 |res_N|^2``.
-    path_constraints : callable ``(x, u) -> vector``, optional
-        h, imposed at nodes k = 0..N-1 with bounds ``lbg, ubg``.
+    path_constraints : callable ``(x, u) -> vector`` or ``(x, u, r) -> vector``, optional
+        h, imposed at nodes k = 0..N-1 with bounds ``lbg, ubg``; with three arguments it
+        also sees the node's reference r_k.
     lbg, ubg : array_like, optional
-        Bounds of ``path_constraints``; default 0 (equality) when omitted.
+        Bounds of ``path_constraints``, shape (n_path,) for every node or (N, n_path) node by
+        node (+-inf frees a row at a node); default 0 (equality) when omitted.
     terminal_constraints : callable ``(x, r) -> vector``, optional
         h_N at x_N; equality where ``lbg_terminal == ubg_terminal``.
     lbg_terminal, ubg_terminal : array_like, optional
@@ -190,9 +194,16 @@ class Problem:
         if self.terminal_residual is not None:
             _probe(self.terminal_residual, (x, r), "terminal_residual")
         n_path = 0 if self.path_constraints is None else _probe(
-            self.path_constraints, (x, u), "path_constraints")
+            self.path_constraint_function(), (x, u, r), "path_constraints")
         n_term = 0 if self.terminal_constraints is None else _probe(
             self.terminal_constraints, (x, r), "terminal_constraints")
+        for name in ("lbg", "ubg"):
+            v = getattr(self, name)
+            if self.path_constraints is not None and v is not None and np.ndim(v) == 2:
+                arr = np.asarray(v, dtype=float)
+                if arr.shape != (self.intervals, n_path) or np.isnan(arr).any():
+                    raise ValueError(f"{name} of shape {arr.shape} is not allowed; node-wise "
+                                     f"bounds need shape ({self.intervals}, {n_path}), no NaN")
         for lo, hi, n, given in (("lbg", "ubg", n_path, self.path_constraints),
                                  ("lbg_terminal", "ubg_terminal", n_term,
                                   self.terminal_constraints)):
@@ -201,11 +212,35 @@ class Problem:
                 raise ValueError(f"{lo}/{hi} given without the constraint function they bound")
             vlo = np.zeros(n) if vlo is None else vlo
             vhi = np.zeros(n) if vhi is None else vhi
-            a, b = _bounds(lo, vlo, hi, vhi, n)
+            if lo == "lbg" and (np.ndim(vlo) == 2 or np.ndim(vhi) == 2):
+                # Node-wise bounds: check them row by row, keep them (N, n_path).
+                rows = [_bounds(lo, a, hi, b, n) for a, b in zip(
+                    np.broadcast_to(vlo, (self.intervals, n)),
+                    np.broadcast_to(vhi, (self.intervals, n)))]
+                a, b = (np.array([r[j] for r in rows]) for j in (0, 1))
+                a.flags.writeable = b.flags.writeable = False
+            else:
+                a, b = _bounds(lo, vlo, hi, vhi, n)
             object.__setattr__(self, lo, a)
             object.__setattr__(self, hi, b)
         object.__setattr__(self, "n_path", n_path)
         object.__setattr__(self, "n_terminal", n_term)
+
+    def path_constraint_function(self) -> Callable[[Any, Any, Any], Any]:
+        """``path_constraints`` as a function of ``(x, u, r)`` whatever its own arity."""
+        fn = self.path_constraints
+        if fn is None:
+            raise ValueError("the problem has no path constraints")
+        try:
+            n_args = len(inspect.signature(fn).parameters)
+        except (TypeError, ValueError):
+            n_args = 2
+        return fn if n_args >= 3 else (lambda x, u, r: fn(x, u))
+
+    def path_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the path constraints node by node, each (N, n_path)."""
+        return (np.broadcast_to(self.lbg, (self.intervals, self.n_path)),
+                np.broadcast_to(self.ubg, (self.intervals, self.n_path)))
 
     @property
     def least_squares(self) -> bool:

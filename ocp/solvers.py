@@ -97,7 +97,7 @@ def _nlpsol_options(tr: Transcription, o: SolverOptions, warm: bool) -> dict:
         opts |= {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}}
     if o.hessian == "gauss-newton":
         hess = tr.hess_gauss_newton
-        opts["hess_lag"] = hess.expand() if tr.method.expand else hess
+        opts["hess_lag"] = hess.expand() if tr.method.expand or tr.method.compiled else hess
     if o.solver == "ipopt":
         ip = {"print_level": o.print_level, "sb": "yes", "max_iter": o.max_iter, "tol": o.tol}
         if o.hessian == "limited-memory":
@@ -249,7 +249,7 @@ def build_solver(transcription: Transcription, options: SolverOptions | None = N
         raise ValueError("hessian='gauss-newton' is not allowed: the problem has no "
                          "stage_residual or terminal_residual")
     start = time.perf_counter()
-    nlp = _expanded_nlp(tr) if tr.method.expand else dict(tr.nlp)
+    nlp = _expanded_nlp(tr) if tr.method.expand and not tr.method.compiled else dict(tr.nlp)
     plugin = "sqpmethod" if o.solver == "sqp" else o.solver
     cold = ca.nlpsol("ocp_" + o.solver, plugin, nlp, _nlpsol_options(tr, o, warm=False))
     warm = cold

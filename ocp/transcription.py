@@ -22,6 +22,7 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
+from .compile import compile_function
 from .integrators import make_step
 from .problem import Problem
 
@@ -52,12 +53,18 @@ class MultipleShooting:
         stays inside its bounds between nodes, not only at them.
     expand : bool
         Expand the NLP to SX when the solver is built (faster evaluation).
+    compiled : bool
+        Compile the discrete step and its Jacobian to C (cached between runs, see
+        :mod:`ocp.compile`) and keep the NLP an MX graph that calls them; ``expand`` is then
+        ignored. About ten times faster Jacobians on large models; the exact Hessian of a
+        compiled step is not available (use a Gauss-Newton Hessian).
     """
 
     integrator: Literal["rk4", "collocation"] = "rk4"
     substeps: int = 2
     bound_substeps: bool = True
     expand: bool = True
+    compiled: bool = False
 
     def __post_init__(self) -> None:
         if self.integrator not in _INTEGRATORS:
@@ -66,9 +73,11 @@ class MultipleShooting:
         if isinstance(self.substeps, bool) or not isinstance(self.substeps, int) \
                 or self.substeps < 1:
             raise ValueError(f"substeps={self.substeps!r} is not allowed; use an int >= 1")
-        for name in ("bound_substeps", "expand"):
+        for name in ("bound_substeps", "expand", "compiled"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}={getattr(self, name)!r} is not allowed; use a bool")
+        if self.integrator == "collocation" and self.compiled:
+            raise ValueError("compiled=True is not allowed with integrator='collocation'")
         if self.integrator == "collocation" and self.expand:
             raise ValueError("expand=True is not allowed with integrator='collocation' (its "
                              "rootfinder has no SX form); pass expand=False")
@@ -274,31 +283,36 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
         T_total = ca.MX(pr.horizon)
 
     step = make_step(m.f, nx, nu, method.integrator, method.substeps)
+    if method.compiled:
+        step = compile_function(step.expand(), jacobian=True)
     xf, xs = step.map(N)(X[:, :N], U, ca.repmat(dt, 1, N) if not ft else dt)
     gap = xa[:, 1:] - (ca.vertcat(xf, Tk[:, :N]) if ft else xf)
 
     # Stage-local constraint rows (columns are stages k = 0..N-1).
-    blocks, lo_rows, hi_rows = [gap], [np.zeros(nxa)], [np.zeros(nxa)]
+    # Bounds per stage: rows (N, n) so that node-wise path bounds fit in.
+    blocks, lo_rows, hi_rows = [gap], [np.zeros((N, nxa))], [np.zeros((N, nxa))]
     xs_sym, u_sym, r_sym = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("r", nr)
     if pr.n_path:
-        h = ca.Function("h", [xs_sym, u_sym], [ca.SX(pr.path_constraints(xs_sym, u_sym))])
-        blocks.append(h.map(N)(X[:, :N], U))
-        lo_rows.append(pr.lbg)
-        hi_rows.append(pr.ubg)
+        h = ca.Function("h", [xs_sym, u_sym, r_sym],
+                        [ca.SX(pr.path_constraint_function()(xs_sym, u_sym, r_sym))])
+        blocks.append(h.map(N)(X[:, :N], U, R[:, :N]))
+        path_lo, path_hi = pr.path_bounds()
+        lo_rows.append(path_lo)
+        hi_rows.append(path_hi)
     bounded = np.flatnonzero(np.isfinite(pr.lbx) | np.isfinite(pr.ubx))
     n_inner = method.substeps - 1
     if method.bound_substeps and n_inner and bounded.size:
         # xs is nx x (N * n_inner); regroup so stage k's inner states form column k.
         sub = ca.reshape(xs[bounded.tolist(), :], bounded.size * n_inner, N)
         blocks.append(sub)
-        lo_rows.append(np.tile(pr.lbx[bounded], n_inner))
-        hi_rows.append(np.tile(pr.ubx[bounded], n_inner))
+        lo_rows.append(np.tile(pr.lbx[bounded], (N, n_inner)))
+        hi_rows.append(np.tile(pr.ubx[bounded], (N, n_inner)))
     G = ca.vertcat(*blocks)
-    lo_stage, hi_stage = np.concatenate(lo_rows), np.concatenate(hi_rows)
+    lo_stage, hi_stage = np.hstack(lo_rows), np.hstack(hi_rows)
     init = X[:, 0] - p[:nx]
     g_parts = [G[:nxa, 0], init, G[nxa:, 0], ca.vec(G[:, 1:])]
-    lbg = [lo_stage[:nxa], np.zeros(nx), lo_stage[nxa:], np.tile(lo_stage, N - 1)]
-    ubg = [hi_stage[:nxa], np.zeros(nx), hi_stage[nxa:], np.tile(hi_stage, N - 1)]
+    lbg = [lo_stage[0, :nxa], np.zeros(nx), lo_stage[0, nxa:], lo_stage[1:].ravel()]
+    ubg = [hi_stage[0, :nxa], np.zeros(nx), hi_stage[0, nxa:], hi_stage[1:].ravel()]
     if pr.n_terminal:
         hN = ca.Function("hN", [xs_sym, r_sym], [ca.SX(pr.terminal_constraints(xs_sym, r_sym))])
         g_parts.append(hN(X[:, N], R[:, N]))
@@ -344,7 +358,7 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
     lbw[u_index], ubw[u_index] = pr.lbu, pr.ubu
     if ft:
         lbw[t_index], ubw[t_index] = pr.time_bounds
-    n_stage = lo_stage.size - nxa
+    n_stage = lo_stage.shape[1] - nxa
     stage_ng = (nx + n_stage,) + (n_stage,) * (N - 1) + (pr.n_terminal,)
 
     return Transcription(

@@ -1,0 +1,19 @@
+"""The robot's rolling tasks on top of the generic layer: planning, references and MPC.
+
+Unlike the core of :mod:`ocp`, this subpackage knows the robot (:mod:`sphererobot`).
+"""
+
+from .planning import PLAN_SOLVERS, Plan, Planner, RollTask, build_planner, replay, rest_state
+from .references import (
+    PathReference,
+    benchmark_path,
+    circle,
+    figure_eight,
+    from_csv,
+    line,
+    polyline,
+)
+
+__all__ = ["PLAN_SOLVERS", "PathReference", "Plan", "Planner", "RollTask", "benchmark_path",
+           "build_planner", "circle", "figure_eight", "from_csv", "line", "polyline", "replay",
+           "rest_state"]

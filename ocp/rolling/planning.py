@@ -1,0 +1,495 @@
+"""Planning the four motor torques for rolling tasks.
+
+A :class:`RollTask` says what the robot should do (reach a point in a given or minimum time,
+pass waypoints, follow a path); :func:`build_planner` turns it into a built solver once, and
+:meth:`Planner.solve` plans from a start state. The task becomes an :class:`ocp.Problem` here;
+the generic layer does the transcription and the solving.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from sphererobot import RobotParams, SphereRobot
+from sphererobot.geometry import RAIL_DIRECTIONS
+
+from ..problem import Problem
+from ..result import OcpResult
+from ..solvers import SolverOptions, build_solver
+from ..transcription import MultipleShooting, transcribe
+from .references import PathReference
+
+__all__ = ["PLAN_SOLVERS", "Plan", "Planner", "RollTask", "build_planner", "rest_state",
+           "solver_setup"]
+
+log = logging.getLogger(__name__)
+
+PlanSolver = Literal["ipopt", "sqp-hpipm", "fatrop", "ipopt-exact"]
+#: The solver set-ups a plan can use; the first is the default.
+PLAN_SOLVERS: tuple[str, ...] = ("ipopt", "sqp-hpipm", "fatrop", "ipopt-exact")
+
+
+def solver_setup(name: str, *, minimum_time: bool = False, max_iter: int = 300,
+                 tol: float = 1e-8) -> tuple[SolverOptions, dict]:
+    """Solver options and transcription options for a named set-up.
+
+    ``ipopt`` (default): IPOPT with the Gauss-Newton Hessian (exact for the least-squares
+    cost, cheap) and the discrete step compiled to C; ``sqp-hpipm``: SQP with HPIPM,
+    Gauss-Newton, compiled; ``fatrop`` and ``ipopt-exact``: exact Hessians, interpreted.
+    Minimum-time problems need the curvature of the dynamics in the horizon, which
+    Gauss-Newton drops (IPOPT then stalls near the optimum), so ``ipopt`` uses the exact
+    Hessian for them.
+    """
+    if name not in PLAN_SOLVERS:
+        raise ValueError(f"solver {name!r} is not known; allowed: {', '.join(PLAN_SOLVERS)}")
+    if name == "sqp-hpipm" and minimum_time:
+        raise ValueError("solver 'sqp-hpipm' does not do minimum time (its QP needs a convex "
+                         "Hessian); use ipopt or fatrop")
+    exact = name in ("fatrop", "ipopt-exact") or minimum_time
+    solver = {"ipopt": "ipopt", "ipopt-exact": "ipopt", "sqp-hpipm": "sqp",
+              "fatrop": "fatrop"}[name]
+    options = SolverOptions(solver=solver, hessian="exact" if exact else "gauss-newton",
+                            max_iter=max_iter, tol=tol)
+    method = {"compiled": False, "expand": False} if exact else {"compiled": True}
+    return options, method
+
+
+def _pair(name: str, value) -> tuple[float, float]:
+    try:
+        a, b = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={value!r} must be two numbers") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f"{name}={value!r} must be finite")
+    return a, b
+
+
+@dataclass(frozen=True, kw_only=True)
+class RollTask:
+    """A rolling task for the planner.
+
+    Parameters
+    ----------
+    target : (x, y), optional
+        Where the centre must end [m]; required unless ``path`` is given.
+    horizon : float
+        Duration [s]; with ``minimum_time`` the initial guess of the duration.
+    minimum_time : bool
+        Minimise the duration (with a small torque regulariser) instead of fixing it.
+    max_horizon : float
+        Longest duration allowed with ``minimum_time`` [s].
+    intervals : int
+        Shooting intervals N.
+    substeps : int
+        RK4 sub-steps per interval.
+    waypoints : sequence of (x, y)
+        Points the centre passes on the way [m], at nodes spaced by the path's length.
+    path : PathReference, optional
+        A path to follow in time (least-squares tracking of ``path.position(t)``).
+    track_weight : float
+        Weight of the squared tracking error [1/(m^2 s)] when following a path.
+    final_orientation : quaternion (w, x, y, z), optional
+        Fix the final orientation; free when ``None``.
+    rest_at_end : bool
+        End at rest: zero velocities and the centre of mass over the contact point.
+    rail_range : (lo, hi), optional
+        Planning range of the masses [m]; default the robot's rail range. Kept at least
+        ``rail_margin`` inside the rail ends, at the nodes and at the RK4 sub-steps
+        (PHYSICS.md item 9).
+    rail_margin : float
+        Clearance from the physical rail ends [m].
+    torque_limit : float, optional
+        ``|tau_i|`` bound [N m]; default the robot's.
+    no_slip : bool
+        Require ``|F_t| <= mu N`` and ``N > 0`` at the nodes.
+    velocity_weight : float
+        Weight of the squared velocities in the cost (regulariser).
+    """
+
+    target: tuple[float, float] | None = None
+    horizon: float = 4.0
+    minimum_time: bool = False
+    max_horizon: float = 60.0
+    intervals: int = 40
+    substeps: int = 2
+    waypoints: tuple[tuple[float, float], ...] = ()
+    path: PathReference | None = None
+    track_weight: float = 100.0
+    final_orientation: tuple[float, float, float, float] | None = None
+    rest_at_end: bool = True
+    rail_range: tuple[float, float] | None = None
+    rail_margin: float = 1e-3
+    torque_limit: float | None = None
+    no_slip: bool = False
+    velocity_weight: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if self.target is None and self.path is None:
+            raise ValueError("a task needs a target (x, y) or a path to follow")
+        if self.target is not None:
+            object.__setattr__(self, "target", _pair("target", self.target))
+        for name in ("horizon", "max_horizon", "track_weight"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}={v!r} must be a finite number > 0")
+        for name in ("rail_margin", "velocity_weight"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}={v!r} must be a finite number >= 0")
+        for name in ("intervals", "substeps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"{name}={v!r} must be an integer >= 1")
+        if self.minimum_time and self.path is not None:
+            raise ValueError("minimum_time does not go with following a path in time")
+        if self.minimum_time and self.horizon > self.max_horizon:
+            raise ValueError(f"horizon={self.horizon} exceeds max_horizon={self.max_horizon}")
+        object.__setattr__(self, "waypoints",
+                           tuple(_pair("waypoint", w) for w in self.waypoints))
+        if self.rail_range is not None:
+            lo, hi = _pair("rail_range", self.rail_range)
+            if lo >= hi:
+                raise ValueError(f"rail_range={self.rail_range!r} needs lo < hi")
+            object.__setattr__(self, "rail_range", (lo, hi))
+        if self.torque_limit is not None and not (
+                math.isfinite(self.torque_limit) and self.torque_limit > 0):
+            raise ValueError(f"torque_limit={self.torque_limit!r} must be a finite number > 0")
+        if self.final_orientation is not None:
+            q = np.asarray(self.final_orientation, dtype=float).ravel()
+            if q.size != 4 or not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
+                raise ValueError(f"final_orientation={self.final_orientation!r} must be a "
+                                 "non-zero quaternion (w, x, y, z)")
+            object.__setattr__(self, "final_orientation", tuple(q / np.linalg.norm(q)))
+
+    @property
+    def end_point(self) -> tuple[float, float]:
+        """The target, or the end of the path."""
+        if self.target is not None:
+            return self.target
+        assert self.path is not None
+        return tuple(self.path.position(self.horizon).tolist())  # type: ignore[return-value]
+
+
+def rest_state(robot: SphereRobot, position=(0.0, 0.0), d=None,
+               rail_range: tuple[float, float] | None = None) -> np.ndarray:
+    """At rest, rail 1 straight up, the masses balanced at the middle of ``rail_range``."""
+    p = robot.params
+    lo, hi = rail_range or (p.rail_min, p.rail_max)
+    d = [0.5 * (lo + hi)] * 4 if d is None else d
+    return robot.state_from_rotation(np.eye(3), position=position, d=d) if \
+        robot.orientation == "quaternion" else robot.state_from_euler(
+            [0.0, math.pi / 2, 0.0, *position, *d], [0.0] * 7)
+
+
+def com_offset(robot: SphereRobot, x):
+    """Horizontal offset of the moving masses' centre from the shell centre (world) [m]."""
+    d = ca.vertcat(*[x[i] for i in robot.rail_indices])
+    offset = ca.mtimes(robot.rotation(x), ca.mtimes(ca.DM(RAIL_DIRECTIONS), d))
+    return offset[0:2] * robot.params.moving_mass / robot.params.total_mass
+
+
+@dataclass(frozen=True, kw_only=True)
+class Plan:
+    """A planned roll: the solver's result and what it was planned for."""
+
+    result: OcpResult
+    robot_params: RobotParams
+    orientation: str
+    task: RollTask
+    start: np.ndarray
+    message: str = ""
+    verify: dict = field(default_factory=dict)
+
+    @property
+    def success(self) -> bool:
+        return self.result.success
+
+    def to_json(self) -> dict:
+        """The fields of ``plan.json``."""
+        r = self.result
+        return {
+            "success": r.success, "status": r.status, "message": self.message,
+            "iterations": r.iterations, "solve_time_s": r.solve_time_s, "objective": r.cost,
+            "t": r.t, "tau": r.u, "x": r.x, "state_names": list(r.state_names),
+            "control_names": list(r.control_names), "params": self.robot_params.to_dict(),
+            "orientation": self.orientation,
+            "target": list(self.task.end_point),
+            "waypoints": [list(w) for w in self.task.waypoints],
+            "horizon_s": float(r.t[-1]), "intervals": self.task.intervals,
+            "substeps": self.task.substeps, "minimum_time": self.task.minimum_time,
+            "no_slip": self.task.no_slip, "start": self.start, "verify": self.verify,
+        }
+
+
+def _velocity_indices(robot: SphereRobot) -> list[int]:
+    names = (("wx", "wy", "wz") if robot.orientation == "quaternion"
+             else ("phi_dot", "theta_dot", "psi_dot"))
+    return [robot.index(n) for n in names] + robot.rail_rate_indices
+
+
+def _waypoint_nodes(start, waypoints, end, intervals: int) -> list[int]:
+    pts = np.array([start, *waypoints, end], dtype=float)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    if s[-1] <= 0:
+        return [max(1, min(intervals - 1, round(intervals * (j + 1) / (len(waypoints) + 1))))
+                for j in range(len(waypoints))]
+    nodes = []
+    for j in range(1, len(waypoints) + 1):
+        k = int(round(intervals * s[j] / s[-1]))
+        k = max(nodes[-1] + 1 if nodes else 1, min(intervals - 1, k))
+        nodes.append(k)
+    if nodes and nodes[-1] >= intervals:
+        raise ValueError(f"{len(waypoints)} waypoints need more than {intervals} intervals")
+    return nodes
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Planner:
+    """A task built into a solver once; :meth:`solve` plans from a start state."""
+
+    robot: SphereRobot
+    task: RollTask
+    solver_name: str
+    transcription: object
+    solver: object
+    waypoint_nodes: tuple[int, ...]
+
+    def refs(self) -> np.ndarray | None:
+        """The path's positions at the nodes (path following), else ``None``."""
+        if self.task.path is None:
+            return None
+        t = np.linspace(0.0, self.task.horizon, self.task.intervals + 1)
+        return self.task.path.position(t)
+
+    def initial_guess(self, x0: np.ndarray) -> np.ndarray:
+        """A rolling guess: the centre on the straight segments, the shell turning with it."""
+        tr, robot, task = self.transcription, self.robot, self.task
+        N = task.intervals
+        ix, iy = robot.index("x"), robot.index("y")
+        start = x0[[ix, iy]]
+        if task.path is not None:
+            pos = self.refs()
+        else:
+            pts = np.array([start, *task.waypoints, task.end_point])
+            nodes = [0, *self.waypoint_nodes, N]
+            pos = np.empty((N + 1, 2))
+            for a, b, pa, pb in zip(nodes[:-1], nodes[1:], pts[:-1], pts[1:]):
+                s = np.linspace(0, 1, b - a + 1)[:, None]
+                pos[a:b + 1] = (1 - s) * pa + s * pb
+        X = np.tile(x0, (N + 1, 1))
+        X[:, ix], X[:, iy] = pos[:, 0], pos[:, 1]
+        if robot.orientation == "quaternion":
+            # Rolling by dp turns the shell by |dp| / R about e_z x dp.
+            q = np.array(x0[0:4], dtype=float)
+            R = robot.params.radius
+            for k in range(1, N + 1):
+                dp = pos[k] - pos[k - 1]
+                ang = np.linalg.norm(dp) / R
+                if ang > 0:
+                    axis = np.array([-dp[1], dp[0], 0.0]) / np.linalg.norm(dp)
+                    dq = np.concatenate([[math.cos(ang / 2)], math.sin(ang / 2) * axis])
+                    q = _qmul(dq, q)
+                X[k, 0:4] = q
+        U = np.zeros((N, robot.nu))
+        return tr.pack(X, U, task.horizon if task.minimum_time else None)
+
+    def solve(self, x0=None, *, warm_start: OcpResult | None = None) -> Plan:
+        """Plan from ``x0`` (default: at rest at the origin)."""
+        robot, task = self.robot, self.task
+        x0 = rest_state(robot, rail_range=_rail_bounds(robot, task)) if x0 is None else \
+            np.asarray(x0, dtype=float)
+        guess = None if warm_start is not None else self.initial_guess(x0)
+        result = self.solver.solve(x0, refs=self.refs(), initial_guess=guess,
+                                   warm_start=warm_start)
+        message = "" if result.success else infeasibility_message(robot, task, x0, result)
+        if message:
+            log.warning(message)
+        return Plan(result=result, robot_params=robot.params, orientation=robot.orientation,
+                    task=task, start=x0, message=message)
+
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.concatenate([[a[0] * b[0] - a[1:] @ b[1:]],
+                           a[0] * b[1:] + b[0] * a[1:] + np.cross(a[1:], b[1:])])
+
+
+def _rail_bounds(robot: SphereRobot, task: RollTask) -> tuple[float, float]:
+    p = robot.params
+    lo, hi = task.rail_range or (p.rail_min, p.rail_max)
+    lo, hi = max(lo, p.rail_min + task.rail_margin), min(hi, p.rail_max - task.rail_margin)
+    if lo >= hi:
+        raise ValueError(f"rail_range {task.rail_range} leaves no room inside the rails "
+                         f"[{p.rail_min}, {p.rail_max}] m with margin {task.rail_margin} m")
+    return lo, hi
+
+
+def max_com_offset(params: RobotParams, rail_range: tuple[float, float]) -> float:
+    """Largest horizontal distance of the centre of mass from the centre [m].
+
+    Two masses at the far end of their rails and two at the near end give the largest
+    offset of the four tetrahedral rails, ``|u1 + u2| = 2 / sqrt(3)``.
+    """
+    lo, hi = rail_range
+    return params.moving_mass * (hi - lo) * 2 / math.sqrt(3) / params.total_mass
+
+
+def max_acceleration(params: RobotParams, rail_range: tuple[float, float]) -> float:
+    """An upper estimate of the centre's acceleration [m/s^2].
+
+    The gravity torque about the contact, ``(M + 4m) g delta``, over the inertia about the
+    contact with the masses at the centre, ``I_s + (M + 4m) R^2``; times R.
+    """
+    delta = max_com_offset(params, rail_range)
+    inertia = min(params.shell_inertia) + params.total_mass * params.radius**2
+    return params.total_mass * params.gravity * delta * params.radius / inertia
+
+
+def infeasibility_message(robot: SphereRobot, task: RollTask, x0: np.ndarray,
+                          result: OcpResult) -> str:
+    """Why a plan failed, in terms of the robot's physical limits where they explain it."""
+    p = robot.params
+    rails = _rail_bounds(robot, task)
+    start = x0[[robot.index("x"), robot.index("y")]]
+    dist = float(np.linalg.norm(np.asarray(task.end_point) - start))
+    T = task.max_horizon if task.minimum_time else task.horizon
+    a_need = 4 * dist / T**2
+    a_max = max_acceleration(p, rails)
+    delta = max_com_offset(p, rails)
+    text = (f"no plan found (solver status: {result.status}). Reaching "
+            f"({task.end_point[0]:g}, {task.end_point[1]:g}) m, {dist:.3g} m away, "
+            f"rest to rest in {T:g} s needs a mean acceleration of at least {a_need:.3g} m/s^2; "
+            f"the centre of mass can shift at most {delta / p.radius:.3f} R from the centre, "
+            f"which caps the acceleration near {a_max:.3g} m/s^2 ({a_max / p.gravity:.3f} g)")
+    if a_need > 0.5 * a_max:
+        text += ": the target is likely beyond what the robot can do in that time"
+    return "infeasible: " + text if result.status.lower().find("infeasible") >= 0 or \
+        a_need > 0.5 * a_max else text
+
+
+def build_planner(robot: SphereRobot, task: RollTask, solver: str = "ipopt") -> Planner:
+    """Build the problem, its transcription and its solver once.
+
+    Parameters
+    ----------
+    robot : SphereRobot
+        The model to plan with (the quaternion form for free motion).
+    task : RollTask
+    solver : one of :data:`PLAN_SOLVERS`
+    """
+    if not isinstance(task, RollTask):
+        raise ValueError(f"task must be a RollTask, not {type(task).__name__}")
+    options, method = solver_setup(solver, minimum_time=task.minimum_time)
+    p = robot.params
+    nx, N = robot.nx, task.intervals
+    lo, hi = _rail_bounds(robot, task)
+    lbx, ubx = np.full(nx, -np.inf), np.full(nx, np.inf)
+    lbx[robot.rail_indices], ubx[robot.rail_indices] = lo, hi
+    tl = task.torque_limit if task.torque_limit is not None else p.torque_limit
+    vel = _velocity_indices(robot)
+    ix, iy = robot.index("x"), robot.index("y")
+    target = np.asarray(task.end_point)
+    sq_v = math.sqrt(2 * task.velocity_weight)
+    # Cost integral of sum tau_i^2 (+ regularisers), written as 1/2 |res|^2 for Gauss-Newton.
+    tau_w = 1e-2 if task.minimum_time else 1.0
+
+    def residual(x, u, r):
+        parts = [math.sqrt(2 * tau_w) * u, sq_v * x[vel]]
+        if task.path is not None:
+            parts.append(math.sqrt(2 * task.track_weight) * (ca.vertcat(x[ix], x[iy]) - r))
+        return ca.vertcat(*parts)
+
+    def terminal(x, r):
+        parts = []
+        if task.path is None or task.target is not None:
+            parts.append(ca.vertcat(x[ix], x[iy]) - target)
+        if task.rest_at_end:
+            parts += [x[vel], com_offset(robot, x)]
+        if task.final_orientation is not None:
+            if robot.orientation != "quaternion":
+                raise ValueError("final_orientation needs the quaternion form")
+            qt = np.asarray(task.final_orientation)
+            q = x[0:4]
+            # Vector part of conj(qt) * q: zero when q = +-qt (the same rotation).
+            parts.append(qt[0] * q[1:4] - q[0] * qt[1:4] - ca.cross(ca.DM(qt[1:4]), q[1:4]))
+        return ca.vertcat(*parts)
+
+    start = rest_state(robot, rail_range=(lo, hi))[[ix, iy]]
+    wp_nodes = _waypoint_nodes(start, task.waypoints, target, N) if task.waypoints else []
+    path_fn, lbg, ubg = None, None, None
+    rows_lo, rows_hi, fns = [], [], []
+    if wp_nodes:
+        lo_w, hi_w = np.full((N, 2), -np.inf), np.full((N, 2), np.inf)
+        for k, w in zip(wp_nodes, task.waypoints):
+            lo_w[k], hi_w[k] = w, w
+        rows_lo.append(lo_w)
+        rows_hi.append(hi_w)
+        fns.append(lambda x, u: ca.vertcat(x[ix], x[iy]))
+    if task.no_slip:
+        mu = p.friction_coefficient
+        n_min = 0.05 * p.total_mass * p.gravity
+
+        def slip(x, u):
+            friction, normal = robot.contact_force(x, u)
+            return ca.vertcat(mu**2 * normal**2 - ca.sumsqr(friction), normal)
+
+        fns.append(slip)
+        rows_lo.append(np.tile([0.0, n_min], (N, 1)))
+        rows_hi.append(np.full((N, 2), np.inf))
+    if fns:
+        def path_fn(x, u):
+            return ca.vertcat(*[fn(x, u) for fn in fns])
+        lbg, ubg = np.hstack(rows_lo), np.hstack(rows_hi)
+    problem = Problem(
+        model=robot, horizon=task.horizon, intervals=N, lbx=lbx, ubx=ubx,
+        lbu=np.full(4, -tl), ubu=np.full(4, tl), stage_residual=residual,
+        terminal_constraints=terminal, path_constraints=path_fn, lbg=lbg, ubg=ubg,
+        n_ref=2 if task.path is not None else 0, free_time=task.minimum_time,
+        time_bounds=(0.1, task.max_horizon), time_cost=1.0 if task.minimum_time else 0.0,
+    )
+    tr = transcribe(problem, MultipleShooting(substeps=task.substeps, **method))
+    built = build_solver(tr, options)
+    return Planner(robot=robot, task=task, solver_name=solver, transcription=tr, solver=built,
+                   waypoint_nodes=tuple(wp_nodes))
+
+
+def replay(plan: Plan, *, tol: float = 1e-12, params: RobotParams | None = None) -> dict:
+    """Replay a plan's torques open loop through a cvodes simulation and measure the miss.
+
+    Parameters
+    ----------
+    plan : Plan
+    tol : float
+        cvodes relative and absolute tolerance.
+    params : RobotParams, optional
+        Replay on a robot with other parameters (default: the plan's own).
+
+    Returns
+    -------
+    dict
+        ``end_m`` the replayed end point, ``miss_to_target_m``, ``miss_to_plan_m`` (distance
+        of the replayed end from the plan's), ``max_deviation_m`` (largest distance from the
+        plan's path at the nodes), ``stop_reason`` (a mass reached a rail end, or ``None``).
+    """
+    from sphererobot import simulate
+
+    robot = SphereRobot(params or plan.robot_params, plan.orientation)
+    r = plan.result
+    sim = simulate(robot, plan.start, r.u, r.t, rtol=tol, atol=tol)
+    ix, iy = robot.index("x"), robot.index("y")
+    planned = r.x[:, [ix, iy]]
+    n = sim.position.shape[0]
+    end = sim.position[-1]
+    return {
+        "end_m": end.tolist(),
+        "miss_to_target_m": float(np.linalg.norm(end - np.asarray(plan.task.end_point))),
+        "miss_to_plan_m": float(np.linalg.norm(end - planned[-1])),
+        "max_deviation_m": float(np.max(np.linalg.norm(sim.position - planned[:n], axis=1))),
+        "stop_reason": sim.stop_reason,
+        "tolerance": tol,
+    }

@@ -1,0 +1,174 @@
+"""Time-parametrised references for the centre of the robot: lines, circles, figure-eights,
+waypoints from a file, and the MPC benchmark's ramp-straight-circle.
+
+A geometric path (a polyline, densely sampled for curves) is followed at a speed that ramps up
+from zero; the reference is the point reached by arc length ``s(t)``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["PathReference", "benchmark_path", "circle", "figure_eight", "from_csv", "line",
+           "polyline"]
+
+
+def _finite_positive(name: str, value: float) -> float:
+    v = float(value)
+    if not (math.isfinite(v) and v > 0):
+        raise ValueError(f"{name}={value!r} must be a finite number > 0")
+    return v
+
+
+@dataclass(frozen=True, kw_only=True)
+class PathReference:
+    """A geometric path travelled at ``speed`` after a linear ramp from rest.
+
+    Parameters
+    ----------
+    points : (K, 2) array
+        The path as a polyline [m]; curves are passed densely sampled.
+    speed : float
+        Cruise speed along the path [m/s].
+    ramp : float
+        Time to reach the cruise speed from rest [s] (0: start at speed).
+    loop : bool
+        After the last point, go round again (closed paths); otherwise stop at the end.
+    name : str
+        A label for plots and files.
+    """
+
+    points: np.ndarray
+    speed: float
+    ramp: float = 1.0
+    loop: bool = False
+    name: str = "path"
+    _s: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.points, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 2:
+            raise ValueError(f"points must be (K >= 2, 2) coordinates, got shape {pts.shape}")
+        if not np.all(np.isfinite(pts)):
+            raise ValueError("points must be finite")
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        keep = np.concatenate([[True], seg > 1e-12])
+        pts = pts[keep]
+        if pts.shape[0] < 2:
+            raise ValueError("the path has no length: all its points coincide")
+        _finite_positive("speed", self.speed)
+        if not (math.isfinite(self.ramp) and self.ramp >= 0):
+            raise ValueError(f"ramp={self.ramp!r} must be a finite number >= 0")
+        pts.flags.writeable = False
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        s.flags.writeable = False
+        object.__setattr__(self, "points", pts)
+        object.__setattr__(self, "_s", s)
+
+    @property
+    def length(self) -> float:
+        """Length of the path [m]."""
+        return float(self._s[-1])
+
+    def distance(self, t) -> np.ndarray:
+        """Arc length travelled by time ``t`` [m]."""
+        t = np.maximum(np.asarray(t, dtype=float), 0.0)
+        v, r = self.speed, self.ramp
+        s = np.where(t < r, 0.5 * v * t**2 / r if r > 0 else v * t, v * (t - 0.5 * r))
+        return s if self.loop else np.minimum(s, self.length)
+
+    @property
+    def duration(self) -> float:
+        """Time to reach the end of the path [s] (one lap for a loop)."""
+        v, r = self.speed, self.ramp
+        ramp_dist = 0.5 * v * r
+        if self.length <= ramp_dist:
+            return math.sqrt(2 * self.length * r / v)
+        return r + (self.length - ramp_dist) / v
+
+    def position(self, t) -> np.ndarray:
+        """Reference position(s) (..., 2) at time(s) ``t`` [m]."""
+        s = self.distance(t)
+        if self.loop:
+            s = np.mod(s, self.length)
+        x = np.interp(s, self._s, self.points[:, 0])
+        y = np.interp(s, self._s, self.points[:, 1])
+        return np.stack([x, y], axis=-1)
+
+    def velocity(self, t, dt: float = 1e-4) -> np.ndarray:
+        """Reference velocity (..., 2) at ``t`` [m/s], by central differences."""
+        t = np.asarray(t, dtype=float)
+        return (self.position(t + dt) - self.position(np.maximum(t - dt, 0.0))) / (
+            t + dt - np.maximum(t - dt, 0.0))[..., None]
+
+
+def polyline(points: Sequence[Sequence[float]], *, speed: float, ramp: float = 1.0,
+             name: str = "waypoints") -> PathReference:
+    """Straight segments through ``points`` [m]."""
+    return PathReference(points=np.asarray(points, dtype=float), speed=speed, ramp=ramp,
+                         name=name)
+
+
+def line(length: float = 2.0, *, speed: float = 0.4, ramp: float = 1.0,
+         heading: float = 0.0, start=(0.0, 0.0)) -> PathReference:
+    """A straight line of ``length`` [m] from ``start`` along ``heading`` [rad]."""
+    _finite_positive("length", length)
+    d = np.array([math.cos(heading), math.sin(heading)])
+    start = np.asarray(start, dtype=float)
+    return PathReference(points=np.array([start, start + length * d]), speed=speed, ramp=ramp,
+                         name="line")
+
+
+def circle(radius: float = 0.6, *, speed: float = 0.4, ramp: float = 1.0,
+           samples: int = 721) -> PathReference:
+    """A circle of ``radius`` [m] from the origin, counter-clockwise, centre at (0, radius)."""
+    _finite_positive("radius", radius)
+    a = np.linspace(-math.pi / 2, 1.5 * math.pi, samples)
+    pts = np.stack([radius * np.cos(a), radius + radius * np.sin(a)], axis=1)
+    return PathReference(points=pts, speed=speed, ramp=ramp, loop=True, name="circle")
+
+
+def figure_eight(radius: float = 0.6, *, speed: float = 0.4, ramp: float = 1.0,
+                 samples: int = 1441) -> PathReference:
+    """A figure-eight (lemniscate of Gerono) of half-width ``radius`` [m] through the origin."""
+    _finite_positive("radius", radius)
+    a = np.linspace(0.0, 2 * math.pi, samples)
+    pts = np.stack([radius * np.sin(a), radius * np.sin(a) * np.cos(a)], axis=1)
+    return PathReference(points=pts, speed=speed, ramp=ramp, loop=True, name="figure8")
+
+
+def benchmark_path(*, speed: float = 0.4, ramp: float = 1.0, straight: float = 1.2,
+                   radius: float = 0.6, samples: int = 721) -> PathReference:
+    """The MPC benchmark: along +x for ``straight`` m, then round a circle of ``radius``."""
+    a = np.linspace(-math.pi / 2, 1.5 * math.pi, samples)
+    arc = np.stack([straight + radius * np.cos(a), radius + radius * np.sin(a)], axis=1)
+    pts = np.vstack([[0.0, 0.0], arc])
+    return PathReference(points=pts, speed=speed, ramp=ramp, name="benchmark")
+
+
+def from_csv(path: str | Path, *, speed: float = 0.4, ramp: float = 1.0) -> PathReference:
+    """Waypoints from a CSV file of ``x,y`` rows [m] (a header row is skipped)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"waypoint file {str(path)!r} does not exist")
+    rows = []
+    with path.open(newline="") as fh:
+        for k, row in enumerate(csv.reader(fh)):
+            if not row or row[0].strip().startswith("#"):
+                continue
+            try:
+                rows.append([float(row[0]), float(row[1])])
+            except (ValueError, IndexError):
+                if k == 0:
+                    continue  # header
+                raise ValueError(f"{path.name} line {k + 1}: {','.join(row)!r} is not 'x,y'") \
+                    from None
+    if len(rows) < 2:
+        raise ValueError(f"{path.name} holds {len(rows)} waypoints; at least 2 are needed")
+    return polyline(rows, speed=speed, ramp=ramp, name=path.stem)
