@@ -12,7 +12,9 @@ __all__ = ["main"]
 
 def commands() -> list:
     """Registration functions of the commands this layer adds to the model's parser."""
-    return []
+    from .cli_plan import add_plan  # each module imports its heavy parts when run
+
+    return [add_plan]
 
 
 def main(argv: Sequence[str] | None = None) -> None:
