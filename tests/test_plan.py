@@ -16,9 +16,9 @@ from ocp.rolling.planning import RollTask, build_planner, replay
 from sphererobot import RobotParams, SphereRobot
 from sphererobot.cli import write_json
 
-REFERENCE = dict(target=(2.0, 0.0), horizon=4.0, intervals=40, substeps=2,
-                 rail_range=(0.0, 0.9), torque_limit=5.0)
-BOUNDS = dict(rail_range=(0.0, 0.9), torque_limit=5.0)
+REFERENCE = {"target": (2.0, 0.0), "horizon": 4.0, "intervals": 40, "substeps": 2,
+             "rail_range": (0.0, 0.9), "torque_limit": 5.0}
+BOUNDS = {"rail_range": (0.0, 0.9), "torque_limit": 5.0}
 VELOCITIES = ("wx", "wy", "wz", "d1_dot", "d2_dot", "d3_dot", "d4_dot")
 
 

@@ -13,13 +13,13 @@ import matplotlib
 
 if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
     matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Circle  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.patches import Circle
 
-from sphererobot import SphereRobot  # noqa: E402
+from sphererobot import SphereRobot
 
-from .planning import Plan  # noqa: E402
+from .planning import Plan
 
 __all__ = ["centre_velocity", "plan_figure", "plot_plan_masses", "plot_plan_path",
            "plot_plan_torques", "plot_plan_velocity", "save_plan_figure"]
