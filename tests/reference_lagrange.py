@@ -85,7 +85,7 @@ class RefParams:
     b_r: float
 
     @classmethod
-    def from_robot_params(cls, p) -> "RefParams":
+    def from_robot_params(cls, p) -> RefParams:
         """Copy the numbers out of a ``RobotParams`` (only its plain fields are read)."""
         return cls(M=p.shell_mass, m=p.moving_mass, R=p.radius,
                    inertia=tuple(float(v) for v in p.shell_inertia), g=p.gravity,

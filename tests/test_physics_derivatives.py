@@ -5,8 +5,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-
 from test_physics_invariants import DAMPED, integrate_f, random_state
+
 from sphererobot import SphereRobot
 
 ORIENTATIONS = ("euler", "quaternion")
@@ -124,7 +124,6 @@ def test_rk4_step__converges_at_fourth_order_against_cvodes(orientation):
     errs = np.array([np.abs(_num(robot.rk4_step(n)(x0, tau, T)) - x_ref).max() for n in ns])
     assert errs[-1] > 1e-9, "finest error too close to the reference's own accuracy"
     slopes = np.log2(errs[:-1] / errs[1:])
-    print(errs, slopes)
     assert np.all((slopes > 3.5) & (slopes < 4.5)), f"errors {errs}, slopes {slopes}"
     # F is rk4_step(substeps)
     np.testing.assert_allclose(_num(robot.F(x0, tau, T)),

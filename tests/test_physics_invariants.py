@@ -5,8 +5,6 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-from scipy.interpolate import CubicSpline
-
 from reference_lagrange import (
     LagrangeReference,
     RefParams,
@@ -15,6 +13,8 @@ from reference_lagrange import (
     random_euler_pose,
     random_rotation,
 )
+from scipy.interpolate import CubicSpline
+
 from sphererobot import RobotParams, SphereRobot, simulate
 
 ORIENTATIONS = ("euler", "quaternion")
@@ -204,7 +204,7 @@ def _mass_matrix_function(robot):
 def test_mass_matrix__is_symmetric_positive_definite_and_kinetic_energy_quadratic(orientation):
     p = DAMPED
     robot = SphereRobot(p, orientation)
-    Hf, pos_idx, vel_idx = _mass_matrix_function(robot)
+    Hf, _pos_idx, vel_idx = _mass_matrix_function(robot)
     rng = np.random.default_rng(40)
     for _ in range(20):
         xs = random_state(robot, rng, p)
@@ -272,3 +272,34 @@ def test_rolling_residual__at_rounding_level_along_figure4_held_run():
                                atol=1e-9)
     # it really rolls (PHYSICS: the sphere rolls on its side)
     assert np.linalg.norm(res.position[-1]) > 10.0
+
+
+# -- eq. (33) and Figure 4 as printed (PHYSICS items 5 and 5b) ------------------------------------
+def test_paper_eq33_start__is_made_rolling_consistent_with_a_warning():
+    from sphererobot import RollingConsistencyWarning
+
+    robot = SphereRobot(RobotParams.paper(), "euler")
+    qdot_printed = [0.0, -2 * np.pi, 2 * np.pi, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]  # xdot = ydot = 0
+    with pytest.warns(RollingConsistencyWarning):
+        x = robot.state_from_generalized(PAPER_Q, qdot_printed)
+    np.testing.assert_allclose(x, robot.state_from_euler(PAPER_Q, PAPER_RATES), atol=0)
+    xdot = np.array(robot.f(x, np.zeros(4)), dtype=float).ravel()
+    np.testing.assert_allclose(xdot[3:5], [-2 * np.pi, 2 * np.pi], atol=1e-12)  # item 5
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RollingConsistencyWarning)
+        robot.state_from_generalized(PAPER_Q, [0, -2 * np.pi, 2 * np.pi, -2 * np.pi, 2 * np.pi,
+                                               0, 0, 0, 0])
+
+
+def test_free_masses__mass1_passes_the_shell_within_a_tenth_of_a_second():
+    """With tau = 0 the masses are free (item 5b): mass 1, starting at d = R, moves outward."""
+    robot = SphereRobot(RobotParams.paper(), "euler")
+    x0 = robot.state_from_euler(PAPER_Q, PAPER_RATES)
+    t = np.linspace(0.0, 0.1, 11)
+    X = integrate_f(robot, x0, np.zeros(4), t, tol=1e-10)
+    assert X[-1, robot.index("d1")] > robot.params.radius
+    res = simulate(robot, x0, np.zeros(4), t)
+    assert res.stop_reason is not None and "mass 1" in res.stop_reason
+    assert res.t[-1] < 0.1

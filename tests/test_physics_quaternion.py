@@ -6,7 +6,6 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-
 from reference_lagrange import omega_body_eq12, quaternion_to_matrix, random_euler_pose
 from test_physics_invariants import (
     DAMPED,
@@ -16,6 +15,7 @@ from test_physics_invariants import (
     measured_rocking_period,
     random_state,
 )
+
 from sphererobot import RobotParams, SphereRobot, simulate
 from sphererobot.simulation import Simulator
 
@@ -206,7 +206,7 @@ def test_torque_driven_roll__passes_near_vertical_rail_poses(torque_driven_roll)
 def test_torque_driven_roll__energy_change_equals_motor_work(torque_driven_roll):
     """No damping: E(t) - E(0) = int tau . d_dot / r dt, which for torques constant on each
     interval is exactly sum_k tau_k . (d(t_k+1) - d(t_k)) / r."""
-    robot, t, X, taus, _ = torque_driven_roll
+    robot, _t, X, taus, _ = torque_driven_roll
     r = robot.params.pulley_radius
     dd = np.diff(X[:, robot.rail_indices], axis=0)
     W = np.concatenate([[0.0], np.cumsum(np.einsum("ki,ki->k", taus, dd) / r)])
@@ -217,7 +217,7 @@ def test_torque_driven_roll__energy_change_equals_motor_work(torque_driven_roll)
 
 
 def test_torque_driven_roll__rolls_exactly_and_keeps_unit_quaternion(torque_driven_roll):
-    robot, t, X, taus, _ = torque_driven_roll
+    robot, _t, X, taus, _ = torque_driven_roll
     assert np.abs(eval_rows(robot.rolling_residual, X)).max() <= 1e-10
     # independent rolling check: contact point at rest, from the quaternion computed here
     R = robot.params.radius

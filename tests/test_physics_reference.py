@@ -10,7 +10,6 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
-
 from reference_lagrange import (
     EPS,
     LagrangeReference,
@@ -19,6 +18,7 @@ from reference_lagrange import (
     rail_directions,
     random_euler_pose,
 )
+
 from sphererobot import RobotParams, SphereRobot
 
 N_STATES = 20
@@ -83,7 +83,7 @@ def test_reference_eq12_body_rates__equal_vee_of_RT_Rdot():
 
 # -- the model against the reference ----------------------------------------------------------
 def test_accelerations__equal_constrained_lagrangian_reference(case):
-    robot, ref, acc, p = case
+    _robot, ref, acc, p = case
     worst = 0.0
     for q, rates, tau in _states(p, seed=10):
         x = np.concatenate([q, rates])
