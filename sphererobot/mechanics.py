@@ -106,13 +106,16 @@ class BodyDynamics:
         ]
         return rho_s, rho, c
 
-    def accelerations(self, k, w, d, dd, tau):
+    def accelerations(self, k, w, d, dd, tau, force=None):
         """``(w_dot, d_ddot)``: Kane's equations solved (the paper's eq. 15 reduced).
 
         Rows for ``w``: angular momentum about the contact point,
         ``A w_dot + sum m rho_i x u_i d_ddot_i = -w x I w - sum m rho_i x (c_i + g k) - b_r
         rho_s x v``. Rows for ``d_i``: ``m (u_i x rho_i) . w_dot + m d_ddot_i = -m u_i . (c_i +
         g k) + tau_i / r - b_m / r^2 d_dot_i`` (PHYSICS.md item 3 for the forces).
+
+        ``force`` (body coordinates, 3) is an external force on the shell at its centre [N],
+        such as a push; it enters the rows for ``w`` as ``rho_s x force``.
         """
         p = self.params
         m, g = p.moving_mass, p.gravity
@@ -133,6 +136,8 @@ class BodyDynamics:
         ]
         a_ww = about_contact(rho_s, p.shell_mass) + inertia
         rhs_w = -ca.cross(w, ca.mtimes(inertia, w)) - p.rolling_damping * ca.cross(rho_s, v)
+        if force is not None:
+            rhs_w += ca.cross(rho_s, force)
         for i in range(4):
             a_ww += about_contact(rho[i], m)
             rhs_w -= m * ca.cross(rho[i], c[i] + g * k)

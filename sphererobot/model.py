@@ -163,16 +163,8 @@ class SphereRobot:
         vxy = R * ca.vertcat(w_world[1], -w_world[0])  # eqs. (24)-(25)
 
         if self.orientation == "euler":
-            theta, psi = x[1], x[2]
-            rates = x[9:12]
-            # w = E(theta, psi) rates  =>  rates_dot = E^-1 (w_dot - dE/dt rates)
-            e_dot_rates = ca.jtimes(_euler_body_rates(theta, psi, rates), x[1:3], rates[1:3])
-            rhs = w_dot - e_dot_rates
-            st, ct, sp, cp = ca.sin(theta), ca.cos(theta), ca.sin(psi), ca.cos(psi)
-            phi_dd = (sp * rhs[0] + cp * rhs[1]) / st
-            theta_dd = cp * rhs[0] - sp * rhs[1]
-            psi_dd = rhs[2] - ct * phi_dd
-            xdot = ca.vertcat(rates, vxy, dd, phi_dd, theta_dd, psi_dd, d_ddot)
+            theta, rates = x[1], x[9:12]
+            xdot = ca.vertcat(rates, vxy, dd, self._rate_accelerations(x, w_dot), d_ddot)
             w_w = _euler_world_rates(x[0], theta, rates)  # eq. (11), an independent path
             residual = vxy - R * ca.vertcat(w_w[1], -w_w[0])
         else:
@@ -209,6 +201,34 @@ class SphereRobot:
             "motor_power", [x, tau], [ca.dot(tau, dd) / self.params.pulley_radius],
             ["x", "tau"], ["power"])
         self.F = self.rk4_step(self.substeps)
+        self._x_sym, self._tau_sym = x, tau
+
+    def pushed(self) -> ca.Function:
+        """``(x, tau, force) -> xdot``: the dynamics with a horizontal force on the centre.
+
+        ``force`` is ``(F_x, F_y)`` in the world frame [N], an external push on the shell at
+        its centre (for closed-loop tests); ``f`` is this with ``force = 0``.
+        """
+        x, tau = self._x_sym, self._tau_sym
+        force = ca.SX.sym("force", 2)
+        rot, k, w, d, dd = self._split(x)
+        f_body = ca.mtimes(rot.T, ca.vertcat(force, 0))
+        w_dot, d_ddot = self._mech.accelerations(k, w, d, dd, tau, force=f_body)
+        nq = self.nx - 7  # coordinates; their rates do not depend on the force
+        xdot = ca.vertcat(self.f(x, tau)[:nq], self._rate_accelerations(x, w_dot), d_ddot)
+        return ca.Function("f_pushed", [x, tau, force], [xdot], ["x", "tau", "force"], ["xdot"])
+
+    def _rate_accelerations(self, x, w_dot):
+        """Time derivative of the state's angular velocity part, from the body ``w_dot``."""
+        if self.orientation == "quaternion":
+            return w_dot
+        theta, psi, rates = x[1], x[2], x[9:12]
+        # w = E(theta, psi) rates  =>  rates_dot = E^-1 (w_dot - dE/dt rates), eq. (12)
+        e_dot_rates = ca.jtimes(_euler_body_rates(theta, psi, rates), x[1:3], rates[1:3])
+        rhs = w_dot - e_dot_rates
+        st, ct, sp, cp = ca.sin(theta), ca.cos(theta), ca.sin(psi), ca.cos(psi)
+        phi_dd = (sp * rhs[0] + cp * rhs[1]) / st
+        return ca.vertcat(phi_dd, cp * rhs[0] - sp * rhs[1], rhs[2] - ct * phi_dd)
 
     def rk4_step(self, substeps: int) -> ca.Function:
         """Discrete step ``(x0, tau, dt) -> xf``: ``substeps`` RK4 steps, torques held [N m]."""

@@ -1,0 +1,334 @@
+"""Closed-loop path tracking of the robot with MPC in simulation.
+
+The predictor is the nominal quaternion model (RK4, compiled); the plant is a cvodes
+simulation with its own parameters, end stops on the rails, measurement noise and pushes
+(:class:`sphererobot.plant.Plant`). The rail range is a soft constraint in the controller
+(a slack control with a heavy quadratic cost), so a disturbed state never makes a step
+infeasible; the torque limits are hard.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import casadi as ca
+import numpy as np
+
+from sphererobot import RobotParams, SphereRobot
+from sphererobot.plant import Plant
+
+from ..closed_loop import Progress, run_loop
+from ..mpc import MpcController, MpcOptions
+from ..problem import Problem
+from ..transcription import MultipleShooting, transcribe
+from .planning import rest_state
+from .references import PathReference
+
+__all__ = ["SlackedRobot", "Tracker", "TrackingResult", "TrackingSpec", "build_tracker",
+           "mismatched", "track"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackingSpec:
+    """The tracking controller's set-up.
+
+    Parameters
+    ----------
+    intervals : int
+        Horizon N (intervals).
+    dt : float
+        Control period and interval length [s].
+    substeps : int
+        RK4 sub-steps per interval.
+    scheme : {"rti", "full"}
+        Real-time iteration or a full solve each period.
+    rail_range : (lo, hi), optional
+        Soft range of the masses [m]; default the rail range less 1 % at each end.
+    torque_limit : float, optional
+        ``|tau_i|`` bound [N m]; default the robot's.
+    position_weight, terminal_weight : float
+        Weights of the position error along the horizon and at its end [1/m].
+    torque_weight, velocity_weight, slack_weight : float
+        Regularisers on the torques, the velocities, and the rail slack.
+    """
+
+    intervals: int = 20
+    dt: float = 0.05
+    substeps: int = 2
+    scheme: Literal["rti", "full"] = "rti"
+    rail_range: tuple[float, float] | None = None
+    torque_limit: float | None = None
+    position_weight: float = 30.0
+    terminal_weight: float = 60.0
+    torque_weight: float = 0.05
+    velocity_weight: float = 1.0
+    slack_weight: float = 300.0
+
+    def __post_init__(self) -> None:
+        for name in ("intervals", "substeps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"{name}={v!r} must be an integer >= 1")
+        for name in ("dt", "position_weight", "terminal_weight"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}={v!r} must be a finite number > 0")
+        for name in ("torque_weight", "velocity_weight", "slack_weight"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}={v!r} must be a finite number >= 0")
+        if self.scheme not in ("rti", "full"):
+            raise ValueError(f"scheme={self.scheme!r} is not allowed; choose 'rti' or 'full'")
+
+
+class SlackedRobot:
+    """The robot with a fifth control, a slack that softens the rail range."""
+
+    def __init__(self, robot: SphereRobot):
+        self.robot = robot
+        self.nx, self.nu = robot.nx, robot.nu + 1
+        self.state_names = robot.state_names
+        self.control_names = (*robot.control_names, "rail_slack")
+        x = ca.SX.sym("x", robot.nx)
+        u = ca.SX.sym("u", self.nu)
+        self.f = ca.Function("f", [x, u], [robot.f(x, u[:4])], ["x", "u"], ["xdot"])
+
+
+def mismatched(params: RobotParams, fraction: float) -> RobotParams:
+    """Plant parameters off the nominal ones by ``fraction`` (0.1 for 10 %).
+
+    Masses and inertia are scaled by ``1 + fraction``, the radius by ``1 + |fraction| / 10``
+    (never below the rails), and damping is added: ``0.1 |fraction| (M + 4m)`` N s/m of
+    rolling resistance and ``1e-3 |fraction|`` N m s/rad on each motor.
+    """
+    if not math.isfinite(fraction) or not -0.5 < fraction < 1.0:
+        raise ValueError(f"mismatch={fraction!r} must be in (-0.5, 1)")
+    s = 1.0 + fraction
+    return params.replace(
+        shell_mass=params.shell_mass * s, moving_mass=params.moving_mass * s,
+        shell_inertia=[v * s for v in params.shell_inertia],
+        radius=params.radius * (1 + abs(fraction) / 10),
+        rolling_damping=params.rolling_damping + 0.1 * abs(fraction) * params.total_mass,
+        motor_damping=params.motor_damping + 1e-3 * abs(fraction))
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class Tracker:
+    """A built tracking controller."""
+
+    robot: SphereRobot
+    spec: TrackingSpec
+    controller: MpcController
+    rail_range: tuple[float, float]
+
+    def refs(self, reference: PathReference, t: float) -> np.ndarray:
+        """The reference positions and velocities (N+1, 4) at the nodes from time ``t``."""
+        s = self.spec
+        times = t + s.dt * np.arange(s.intervals + 1)
+        return np.hstack([reference.position(times), reference.velocity(times)])
+
+    def warm_up(self, x0: np.ndarray, reference: PathReference, iterations: int = 30) -> None:
+        """Converge the controller at the start before the loop begins."""
+        self.controller.warm_up(x0, self.refs(reference, 0.0), iterations)
+
+
+def build_tracker(robot: SphereRobot, spec: TrackingSpec | None = None) -> Tracker:
+    """Build the MPC problem, its transcription and its solver once."""
+    spec = spec or TrackingSpec()
+    if robot.orientation != "quaternion":
+        raise ValueError("tracking needs the quaternion form (the Euler form is singular on "
+                         "the way)")
+    p = robot.params
+    lo, hi = spec.rail_range or (p.rail_min + 0.01 * (p.rail_max - p.rail_min),
+                                 p.rail_max - 0.01 * (p.rail_max - p.rail_min))
+    if not (p.rail_min <= lo < hi <= p.rail_max):
+        raise ValueError(f"rail_range ({lo}, {hi}) must lie in the rails "
+                         f"[{p.rail_min}, {p.rail_max}] m")
+    tl = spec.torque_limit if spec.torque_limit is not None else p.torque_limit
+    model = SlackedRobot(robot)
+    ix, iy = robot.index("x"), robot.index("y")
+    iw = [robot.index(n) for n in ("wx", "wy", "wz")]
+    rails = robot.rail_indices
+
+    def centre_velocity(x):
+        w_world = ca.mtimes(robot.rotation(x), x[iw])
+        return p.radius * ca.vertcat(w_world[1], -w_world[0])  # eqs. (24)-(25)
+
+    def residual(x, u, r):
+        # Position and velocity errors, spin about the vertical and rail speeds kept small.
+        spin = ca.mtimes(robot.rotation(x)[2, :], x[iw])
+        return ca.vertcat(spec.position_weight * (ca.vertcat(x[ix], x[iy]) - r[0:2]),
+                          spec.velocity_weight * (centre_velocity(x) - r[2:4]),
+                          spec.velocity_weight * spin,
+                          spec.velocity_weight * x[robot.rail_rate_indices],
+                          spec.torque_weight * u[:4], math.sqrt(spec.slack_weight) * u[4])
+
+    def terminal(x, r):
+        return ca.vertcat(spec.terminal_weight * (ca.vertcat(x[ix], x[iy]) - r[0:2]),
+                          spec.velocity_weight * (centre_velocity(x) - r[2:4]))
+
+    def soft_rails(x, u):
+        d = ca.vertcat(*[x[i] for i in rails])
+        return ca.vertcat(d + u[4], d - u[4])
+
+    problem = Problem(
+        model=model, horizon=spec.intervals * spec.dt, intervals=spec.intervals,
+        lbu=[-tl] * 4 + [0.0], ubu=[tl] * 4 + [np.inf], stage_residual=residual,
+        terminal_residual=terminal, path_constraints=soft_rails,
+        lbg=[lo] * 4 + [-np.inf] * 4, ubg=[np.inf] * 4 + [hi] * 4, n_ref=4)
+    tr = transcribe(problem, MultipleShooting(substeps=spec.substeps, compiled=True,
+                                              bound_substeps=False))
+    controller = MpcController(tr, MpcOptions(scheme=spec.scheme))
+    return Tracker(robot=robot, spec=spec, controller=controller, rail_range=(lo, hi))
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackingResult:
+    """A closed-loop run: the true plant trajectory, the reference and the controller's log."""
+
+    t: np.ndarray
+    x: np.ndarray
+    position: np.ndarray
+    reference: np.ndarray
+    tau: np.ndarray
+    step_time: np.ndarray
+    iterations: np.ndarray
+    success: np.ndarray
+    state_names: tuple[str, ...]
+    params: dict
+    plant_params: dict
+    scheme: str
+    path: str
+    stopped_early: bool
+    impacts: int
+    settings: dict = field(default_factory=dict)
+
+    @property
+    def tracking_error(self) -> np.ndarray:
+        """Distance of the centre from the reference at each period start [m]."""
+        return np.linalg.norm(self.position - self.reference, axis=1)
+
+    def metrics(self) -> dict:
+        """The figures of the run."""
+        e = self.tracking_error
+        st = self.step_time if self.step_time.size else np.zeros(1)
+        return {
+            "rms_tracking_error_m": float(np.sqrt(np.mean(e**2))),
+            "max_tracking_error_m": float(np.max(e)),
+            "step_time_median_s": float(np.median(st)),
+            "step_time_p95_s": float(np.percentile(st, 95)),
+            "step_time_p99_s": float(np.percentile(st, 99)),
+            "step_time_max_s": float(np.max(st)),
+            "solver_failures": int(np.sum(~self.success)),
+            "steps": int(self.tau.shape[0]),
+            "end_stop_impacts": int(self.impacts),
+            "stopped_early": bool(self.stopped_early),
+        }
+
+    def to_json(self) -> dict:
+        """The contents of ``mpc.json``: metrics and arrays."""
+        return {**self.metrics(), "scheme": self.scheme, "path": self.path,
+                "settings": self.settings, "t": self.t, "position": self.position,
+                "reference": self.reference, "tau": self.tau, "x": self.x,
+                "state_names": list(self.state_names), "step_time_s": self.step_time,
+                "iterations": self.iterations, "success": self.success,
+                "params": self.params, "plant_params": self.plant_params}
+
+    def save(self, path: str | Path) -> Path:
+        """Write ``.json`` (metrics and arrays) or ``.npz`` by the suffix."""
+        path = Path(path)
+        if path.suffix == ".json":
+            def default(o):
+                if isinstance(o, np.ndarray):
+                    return o.tolist()
+                if isinstance(o, np.generic):
+                    return o.item()
+                raise TypeError(type(o).__name__)
+            path.write_text(json.dumps(self.to_json(), default=default))
+        elif path.suffix == ".npz":
+            np.savez(path, t=self.t, x=self.x, position=self.position, reference=self.reference,
+                     tau=self.tau, step_time=self.step_time, iterations=self.iterations,
+                     success=self.success, state_names=np.array(self.state_names),
+                     meta=json.dumps({k: v for k, v in self.to_json().items()
+                                      if not isinstance(v, np.ndarray)}, default=str))
+        else:
+            raise ValueError(f"cannot save to {path.name!r}: suffix must be .json or .npz")
+        return path
+
+
+def track(tracker: Tracker, reference: PathReference, *, duration: float,
+          plant_params: RobotParams | None = None, x0: np.ndarray | None = None,
+          noise: float = 0.0, push: tuple[float, float, float] | None = None,
+          push_duration: float = 0.1, plant_tol: float = 1e-10, seed: int = 0,
+          progress: bool | None = None) -> TrackingResult:
+    """Track ``reference`` for ``duration`` seconds in closed loop.
+
+    Parameters
+    ----------
+    tracker : Tracker
+    reference : PathReference
+    duration : float
+        Length of the run [s].
+    plant_params : RobotParams, optional
+        The plant's parameters (default: the predictor's; see :func:`mismatched`).
+    x0 : the start (default: at rest at the origin, masses balanced mid-range).
+    noise : float
+        Standard deviation of the measurement noise on x, y and the mass distances [m].
+    push : (t, F_x, F_y), optional
+        A horizontal push on the centre [s, N, N] lasting ``push_duration`` seconds.
+    plant_tol : cvodes tolerance of the plant.
+    seed : seed of the noise.
+    progress : show a progress bar (default: on a terminal).
+    """
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError(f"duration={duration!r} must be a finite number > 0")
+    if not (math.isfinite(noise) and noise >= 0):
+        raise ValueError(f"noise={noise!r} must be a finite number >= 0")
+    robot, spec = tracker.robot, tracker.spec
+    plant_params = plant_params or robot.params
+    plant = Plant(SphereRobot(plant_params, "quaternion"), tol=plant_tol)
+    x0 = rest_state(robot, rail_range=tracker.rail_range) if x0 is None else np.asarray(x0)
+    rng = np.random.default_rng(seed)
+    noisy = [robot.index("x"), robot.index("y"), *robot.rail_indices]
+    tl = spec.torque_limit if spec.torque_limit is not None else robot.params.torque_limit
+    steps = int(round(duration / spec.dt))
+
+    def measure(x):
+        y = np.array(x, dtype=float)
+        if noise > 0:
+            y[noisy] += rng.normal(0.0, noise, len(noisy))
+        return y
+
+    def control(k, t, y):
+        return tracker.controller.step(y, tracker.refs(reference, t))
+
+    def plant_step(x, u, t, dt):
+        force = (0.0, 0.0)
+        if push is not None and push[0] <= t < push[0] + push_duration:
+            force = (push[1], push[2])
+        return plant.step(x, u[:4], dt, force)
+
+    tracker.controller.reset()
+    tracker.warm_up(x0, reference)
+    bar = Progress(steps, f"MPC {reference.name}", enabled=progress)
+    loop = run_loop(x0=x0, steps=steps, dt=spec.dt, control=control, plant=plant_step,
+                    measure=measure, saturate=lambda u: np.clip(u, -tl, tl)[:4],
+                    progress=bar)
+    ix, iy = robot.index("x"), robot.index("y")
+    return TrackingResult(
+        t=loop.t, x=loop.x, position=loop.x[:, [ix, iy]], reference=reference.position(loop.t),
+        tau=loop.u, step_time=loop.step_time, iterations=loop.iterations,
+        success=loop.success, state_names=robot.state_names, params=robot.params.to_dict(),
+        plant_params=plant_params.to_dict(), scheme=spec.scheme, path=reference.name,
+        stopped_early=loop.stopped_early, impacts=plant.impacts,
+        settings={"rate_hz": 1.0 / spec.dt, "horizon": spec.intervals,
+                  "substeps": spec.substeps, "noise_m": noise, "push": push,
+                  "duration_s": duration, "rail_range": list(tracker.rail_range),
+                  "torque_limit": tl})
