@@ -202,7 +202,8 @@ def main() -> None:
         print("do-mpc not installed (pip install -e .[bench])")
     else:
         _print_row(dm)
-        print("\ndo-mpc: orthogonal collocation (radau, degree 2), IPOPT with the exact Hessian; "
+        print(f"\ndo-mpc: initial guess {args.do_mpc_guess}; "
+              "orthogonal collocation (radau, degree 2), IPOPT with the exact Hessian; "
               "no terminal equality: x, y and the velocities pinned by terminal state bounds, "
               f"the centre of mass over the contact by a terminal cost {COM_WEIGHT:g} |offset|^2 "
               f"(left at the end: {dm['end_com_offset']:.2e} m); its prediction ends "
@@ -214,6 +215,7 @@ def main() -> None:
         print(f"ratio do-mpc cold / {default['solver']} cold: "
               f"{dm['cold_s'] / default['cold_s']:.1f}x; warm: "
               f"{dm['warm_s'] / default['warm_s']:.1f}x")
+    print("goal (issue 4): default solver cold < 0.25 s, warm < 0.05 s")
     print(f"\ntotal benchmark time {time.perf_counter() - start:.0f} s")
 
 
