@@ -12,9 +12,10 @@ __all__ = ["main"]
 
 def commands() -> list:
     """Registration functions of the commands this layer adds to the model's parser."""
-    from .cli_plan import add_plan  # each module imports its heavy parts when run
+    from .cli_mpc import add_demo, add_mpc  # each module imports its heavy parts when run
+    from .cli_plan import add_plan
 
-    return [add_plan]
+    return [add_plan, add_mpc, add_demo]
 
 
 def main(argv: Sequence[str] | None = None) -> None:
