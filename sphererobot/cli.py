@@ -206,6 +206,8 @@ def build_parser(extra: Sequence[Callable] = ()) -> OneLineParser:
     parser.add_argument("--verbose", "-v", action="store_true", help="log progress")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     add_simulate(sub)
+    add_animate(sub)
+    add_export(sub)
     for register in extra:
         register(sub)
     return parser
@@ -235,3 +237,64 @@ def run(argv: Sequence[str] | None = None, extra: Sequence[Callable] = ()) -> in
         print(f"error: {exc}", file=sys.stderr)
         return 1
 
+
+# -- animate ------------------------------------------------------------------------------------
+def add_animate(sub) -> None:
+    """Register ``sphererobot animate``."""
+    p = sub.add_parser(
+        "animate", help="3-D animation of a simulation, plan or closed loop (GIF or MP4)",
+        description="Animate a saved result: a simulation's trajectory.npz, a plan's plan.json "
+                    "or a closed loop's mpc.json. Writes GIF (Pillow) or MP4 (needs ffmpeg).")
+    p.add_argument("result", type=Path, metavar="RESULT", help="trajectory.npz, plan.json or "
+                   "mpc.json")
+    p.add_argument("--out", required=True, type=Path, metavar="FILE",
+                   help="the animation to write (.gif or .mp4)")
+    p.add_argument("--fps", type=positive("--fps"), default=20.0, help="frames per second")
+    p.add_argument("--speed", type=positive("--speed"), default=1.0,
+                   help="seconds of the result per second of playback")
+    p.add_argument("--max-frames", type=positive_int("--max-frames"), default=300,
+                   help="at most this many frames (default 300)")
+    p.add_argument("--view", type=choice("view", ("auto", "fixed", "follow")), default="auto",
+                   help="frame the whole path, follow the robot, or choose by the path's length")
+    p.set_defaults(run=run_animate)
+
+
+def run_animate(args) -> int:
+    from .animation import animate, frame_times
+    from .results import load_trajectory
+
+    if args.out.suffix.lower() not in (".gif", ".mp4"):
+        raise CliError(f"--out {str(args.out)!r}: suffix must be .gif or .mp4")
+    traj = load_trajectory(args.result)
+    frames = frame_times(traj.t, fps=args.fps, speed=args.speed, max_frames=args.max_frames).size
+    animate(traj, args.out, fps=args.fps, speed=args.speed, max_frames=args.max_frames,
+            view=args.view)
+    print(f"animated {traj.kind} of {traj.duration:.3g} s in {frames} frames at "
+          f"{args.fps:g} fps; wrote {args.out}")
+    return 0
+
+
+# -- export -------------------------------------------------------------------------------------
+def add_export(sub) -> None:
+    """Register ``sphererobot export``."""
+    p = sub.add_parser(
+        "export", help="write f, F and their Jacobians as C code and serialized CasADi Functions",
+        description="Export the dynamics f, the RK4 step F and their Jacobians as C source "
+                    "with a header (CasADi code generation), as .casadi files that "
+                    "casadi.Function.load reads, with a README.txt and a manifest.json.")
+    add_common(p)
+    p.add_argument("--orientation", type=choice("orientation", ("quaternion", "euler")),
+                   default="quaternion", help="state form (default: quaternion)")
+    p.add_argument("--substeps", type=positive_int("--substeps"), default=2,
+                   help="RK4 sub-steps of F (default 2)")
+    p.set_defaults(run=run_export)
+
+
+def run_export(args) -> int:
+    from .export import export
+
+    manifest = export(args.out, preset=args.preset, orientation=args.orientation,
+                      substeps=args.substeps).manifest
+    print(f"exported {', '.join(manifest['functions'])} ({args.preset} preset, "
+          f"{args.orientation}, nx={manifest['nx']}, nu={manifest['nu']}); wrote {args.out}")
+    return 0

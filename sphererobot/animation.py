@@ -1,0 +1,240 @@
+"""3-D animation of any result: shell, rails, masses, contact point and path (headless, Agg)."""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Literal
+
+import matplotlib
+
+if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
+    matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.animation import FFMpegWriter, PillowWriter
+
+from .geometry import RAIL_DIRECTIONS
+from .model import SphereRobot
+from .results import Trajectory, load_trajectory
+
+__all__ = ["MASS_COLORS", "animate", "frame_times"]
+
+log = logging.getLogger(__name__)
+
+#: Colours of masses 1-4, as in :func:`sphererobot.plotting.plot_masses` (the default cycle).
+MASS_COLORS = ("C0", "C1", "C2", "C3")
+_SUFFIXES = (".gif", ".mp4")
+#: Paths longer than this many radii are followed by the camera rather than framed whole.
+_FOLLOW_SPAN = 8.0
+
+Progress = Callable[[int, int], None]
+
+
+def frame_times(t, *, fps: float = 20, speed: float = 1.0, max_frames: int = 300) -> np.ndarray:
+    """Times [s] of the frames of an animation of samples at ``t``.
+
+    ``speed`` seconds of the result pass per second of playback at ``fps`` frames per second;
+    when that needs more than ``max_frames`` frames, the frames are spread evenly over the
+    result instead (the animation then plays faster than ``speed``; the title keeps the time).
+    """
+    t = np.asarray(t, dtype=float).ravel()
+    _check_positive("fps", fps)
+    _check_positive("speed", speed)
+    if int(max_frames) != max_frames or max_frames < 1:
+        raise ValueError(f"max_frames={max_frames!r} must be an integer >= 1")
+    duration = float(t[-1] - t[0])
+    wanted = int(np.floor(duration / speed * fps + 1e-9)) + 1
+    n = max(1, min(wanted, int(max_frames)))
+    return np.linspace(t[0], t[-1], n) if n > 1 else t[:1].copy()
+
+
+def _check_positive(name: str, value) -> None:
+    try:
+        ok = np.isfinite(float(value)) and float(value) > 0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"{name}={value!r} must be a finite number > 0")
+
+
+def _states_at(traj: Trajectory, robot: SphereRobot, times: np.ndarray) -> np.ndarray:
+    """States in ``robot``'s layout at ``times``, interpolated linearly between samples."""
+    cols = [traj.state_names.index(n) if n in traj.state_names else None
+            for n in robot.state_names]
+    t = traj.t
+    X = np.zeros((times.size, robot.nx))
+    for j, c in enumerate(cols):
+        if c is not None:  # velocities a layout lacks do not change the picture
+            X[:, j] = np.interp(times, t, traj.x[:, c]) if t.size > 1 else traj.x[0, c]
+    if robot.orientation == "quaternion":
+        X[:, 0:4] /= np.linalg.norm(X[:, 0:4], axis=1, keepdims=True)
+    return X
+
+
+def _great_circles(samples: int = 61) -> np.ndarray:
+    """Four unit circles fixed in the body (3, 4, samples): the three coordinate planes and
+    the plane normal to rail 1's opposite diagonal, so a roll about any axis shows."""
+    s = np.linspace(0, 2 * np.pi, samples)
+    c, n = np.cos(s), np.sin(s)
+    z = np.zeros_like(s)
+    circles = [np.vstack([c, n, z]), np.vstack([z, c, n]), np.vstack([n, z, c])]
+    a = RAIL_DIRECTIONS[:, 1] - RAIL_DIRECTIONS[:, 2]
+    a /= np.linalg.norm(a)
+    b = np.cross(RAIL_DIRECTIONS[:, 0], a)
+    circles.append(np.outer(a, c) + np.outer(b, n))
+    return np.stack(circles, axis=1)
+
+
+def _progress_line(done: int, total: int) -> None:
+    sys.stderr.write(f"\rrendering frame {done}/{total}")
+    if done == total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def animate(trajectory: Trajectory | str | Path, out_path: str | Path, *, fps: float = 20,
+            speed: float = 1.0, max_frames: int = 300, progress: Progress | None = None,
+            view: Literal["auto", "fixed", "follow"] = "auto", dpi: int = 80) -> Path:
+    """Write a 3-D animation of a trajectory to GIF, or to MP4 where ffmpeg exists.
+
+    Draws the shell as great circles fixed in the body (so the rolling shows), the four rails
+    from the centre along ``R_WB u_i`` (eq. (5)), the masses at
+    :attr:`SphereRobot.mass_positions` in :data:`MASS_COLORS`, the contact point on the floor
+    ``z = -R``, the path of the centre so far, and the reference path or the plan's targets
+    where the result has them.
+
+    Parameters
+    ----------
+    trajectory : Trajectory, or the path of a saved result (see :func:`load_trajectory`).
+    out_path : ``.gif`` (Pillow) or ``.mp4`` (ffmpeg).
+    fps : frames per second of playback.
+    speed : seconds of the result per second of playback.
+    max_frames : at most this many frames (see :func:`frame_times`).
+    progress : called as ``progress(done, total)`` after each frame; by default a progress line
+        on stderr when stderr is a terminal, else nothing.
+    view : ``"fixed"`` frames the whole path; ``"follow"`` keeps the robot in the middle of a
+        window of 3.2 radii; ``"auto"`` follows paths longer than 8 radii.
+    dpi : resolution of the frames [dots per inch]; the figure is 5 x 5 in.
+
+    Returns
+    -------
+    pathlib.Path
+        ``out_path``.
+
+    Raises
+    ------
+    ValueError
+        For a suffix other than ``.gif``/``.mp4``, ``.mp4`` without ffmpeg on PATH, or bad
+        options.
+    """
+    out_path = Path(out_path)
+    if out_path.suffix.lower() not in _SUFFIXES:
+        raise ValueError(f"cannot write an animation to {out_path.name!r}: suffix must be "
+                         f"{' or '.join(_SUFFIXES)}")
+    if out_path.suffix.lower() == ".mp4" and shutil.which("ffmpeg") is None:
+        raise ValueError(f"cannot write {out_path.name!r}: ffmpeg is missing from PATH; "
+                         "write a .gif instead (Pillow needs nothing else)")
+    if view not in ("auto", "fixed", "follow"):
+        raise ValueError(f"view={view!r} is not known; allowed: auto, fixed, follow")
+    if not isinstance(trajectory, Trajectory):
+        trajectory = load_trajectory(trajectory)
+    times = frame_times(trajectory.t, fps=fps, speed=speed, max_frames=max_frames)
+    if progress is None and sys.stderr is not None and sys.stderr.isatty():
+        progress = _progress_line
+
+    robot = SphereRobot(trajectory.params, trajectory.orientation)
+    R = trajectory.params.radius
+    X = _states_at(trajectory, robot, times)
+    n = times.size
+    rot = np.asarray(robot.rotation.map(n)(X.T), dtype=float).reshape(3, n, 3).transpose(1, 0, 2)
+    masses = np.asarray(robot.mass_positions.map(n)(X.T), dtype=float)
+    masses = masses.reshape(3, n, 4).transpose(1, 0, 2)  # (frame, xyz, mass)
+    centre = np.column_stack([X[:, robot.index("x")], X[:, robot.index("y")], np.zeros(n)])
+    circles = _great_circles()
+    path_all = trajectory.position
+
+    fig = plt.figure(figsize=(5, 5))
+    ax = fig.add_subplot(projection="3d")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_box_aspect((1, 1, 1))
+    ax.view_init(elev=25, azim=-60)
+
+    pts = [path_all, centre[:, :2]]
+    ref_line = None
+    if trajectory.reference is not None:
+        pts.append(trajectory.reference)
+        ref_line = ax.plot(trajectory.reference[:, 0], trajectory.reference[:, 1], -R, "k--",
+                           lw=1, alpha=0.6, label="reference")[0]
+    if trajectory.targets is not None and trajectory.targets.size:
+        ax.plot(trajectory.targets[:, 0], trajectory.targets[:, 1], -R, "kx", ms=7,
+                label="targets")
+        pts.append(trajectory.targets)
+    pts = np.vstack(pts)
+    lo, hi = pts.min(axis=0) - 1.2 * R, pts.max(axis=0) + 1.2 * R
+    span = float(max(hi - lo))
+    follow = view == "follow" or (view == "auto" and span > _FOLLOW_SPAN * R)
+    half = 1.6 * R if follow else 0.5 * max(span, 2.4 * R)
+
+    def set_window(cx: float, cy: float) -> None:
+        ax.set_xlim(cx - half, cx + half)
+        ax.set_ylim(cy - half, cy + half)
+        ax.set_zlim(-R, -R + 2 * half)
+
+    if not follow:
+        mid = 0.5 * (lo + hi)
+        set_window(float(mid[0]), float(mid[1]))
+
+    shell = [ax.plot([], [], [], color="0.45", lw=0.9)[0] for _ in range(circles.shape[1])]
+    shell[-1].set_color("0.7")
+    rails = [ax.plot([], [], [], color=MASS_COLORS[i], lw=1.2, alpha=0.6)[0] for i in range(4)]
+    dots = [ax.plot([], [], [], "o", color=MASS_COLORS[i], ms=7, label=f"mass {i + 1}")[0]
+            for i in range(4)]
+    trail = ax.plot([], [], [], color="C4", lw=1.5, label="path")[0]
+    contact = ax.plot([], [], [], "kv", ms=5, label="contact")[0]
+    ax.legend(loc="upper left", fontsize=7, ncol=2)
+    title = ax.set_title("")
+    label = trajectory.kind
+
+    def draw(k: int) -> None:
+        c = centre[k]
+        world = np.einsum("ij,jcs->ics", rot[k], circles) * R + c[:, None, None]
+        for j, line in enumerate(shell):
+            line.set_data_3d(world[0, j], world[1, j], world[2, j])
+        ends = c[:, None] + R * rot[k] @ RAIL_DIRECTIONS
+        for i in range(4):
+            rails[i].set_data_3d([c[0], ends[0, i]], [c[1], ends[1, i]], [c[2], ends[2, i]])
+            dots[i].set_data_3d([masses[k, 0, i]], [masses[k, 1, i]], [masses[k, 2, i]])
+        trail_xy = centre[:k + 1, :2]
+        if follow:
+            set_window(float(c[0]), float(c[1]))
+            # mplot3d does not clip lines to the axes: hide what lies outside the window.
+            trail_xy = np.where(np.abs(trail_xy - c[:2]).max(axis=1, keepdims=True) <= half,
+                                trail_xy, np.nan)
+            if ref_line is not None:
+                ref = trajectory.reference
+                inside = np.abs(ref - c[:2]).max(axis=1, keepdims=True) <= half
+                ref_line.set_data_3d(*np.where(inside, ref, np.nan).T, np.full(len(ref), -R))
+        trail.set_data_3d(trail_xy[:, 0], trail_xy[:, 1], np.full(k + 1, -R))
+        contact.set_data_3d([c[0]], [c[1]], [-R])
+        title.set_text(f"{label}: t = {times[k]:.2f} s")
+
+    writer = (FFMpegWriter if out_path.suffix.lower() == ".mp4" else PillowWriter)(fps=fps)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    log.info("animating %d frames of %.3g s at %g fps to %s", n, trajectory.duration, fps,
+             out_path)
+    try:
+        with writer.saving(fig, str(out_path), dpi):
+            for k in range(n):
+                draw(k)
+                writer.grab_frame()
+                if progress is not None:
+                    progress(k + 1, n)
+    finally:
+        plt.close(fig)
+    return out_path
