@@ -1,0 +1,202 @@
+"""3-D animation of results and reading any saved result (``sphererobot animate``)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from sphererobot.animation import animate, frame_times
+from sphererobot.cli import run
+from sphererobot.model import SphereRobot
+from sphererobot.params import RobotParams
+from sphererobot.results import Trajectory, load_trajectory
+from sphererobot.simulation import simulate
+
+CLI = [sys.executable, "-c", "from ocp.cli import main; main()"]
+
+
+def _rolling(orientation="quaternion", duration=1.0, rates=(0.0, 2.0, 0.0)):
+    """A short roll of the paper robot, masses held, from a tilted pose."""
+    robot = SphereRobot(RobotParams.paper(), orientation)
+    x0 = robot.state_from_euler([0.3, 1.0, 0.2, 0.0, 0.0, 0.9, 0.2, 0.3, 0.4],
+                                [*rates, 0, 0, 0, 0])
+    return simulate(robot, x0, "hold", np.linspace(0.0, duration, 41))
+
+
+@pytest.fixture(scope="module")
+def rolling():
+    return _rolling()
+
+
+@pytest.fixture(scope="module")
+def saved(rolling, tmp_path_factory):
+    """The roll saved as a simulation, a plan and a closed loop, as their writers do."""
+    out = tmp_path_factory.mktemp("results")
+    rolling.save(out / "trajectory.npz")
+    common = {"t": rolling.t.tolist(), "x": rolling.x.tolist(),
+              "state_names": list(rolling.state_names), "params": rolling.params}
+    plan = {**common, "orientation": rolling.orientation, "tau": rolling.tau[:-1].tolist(),
+            "success": True, "target": rolling.position[-1].tolist(),
+            "waypoints": [rolling.position[20].tolist()]}
+    (out / "plan.json").write_text(json.dumps(plan))
+    reference = rolling.position + 0.05
+    mpc = {**common, "reference": reference.tolist(), "position": rolling.position.tolist(),
+           "tau": rolling.tau[:-1].tolist(), "rms_tracking_error_m": 0.07}
+    (out / "mpc.json").write_text(json.dumps(mpc))
+    return out
+
+
+def _frames(path) -> list[np.ndarray]:
+    with Image.open(path) as im:
+        frames = []
+        for k in range(im.n_frames):
+            im.seek(k)
+            frames.append(np.asarray(im.convert("RGB"), dtype=int))
+    return frames
+
+
+def _plot_area(frame: np.ndarray) -> np.ndarray:
+    """The frame below the title (the title's time changes in every frame)."""
+    return frame[int(0.15 * frame.shape[0]):]
+
+
+def test_animate_simulation__gif_has_one_frame_per_tick_and_the_robot_moves(rolling, tmp_path):
+    calls = []
+    out = animate(_traj(rolling), tmp_path / "roll.gif", fps=10, view="fixed",
+                  progress=lambda done, total: calls.append((done, total)))
+    frames = _frames(out)
+    assert len(frames) == 11  # 1 s at 10 fps, both ends included
+    assert calls == [(k, 11) for k in range(1, 12)]
+    moved = [np.abs(_plot_area(f) - _plot_area(frames[0])).sum(axis=2) > 60 for f in frames[1:]]
+    # About 2000 pixels change in each frame; palette noise alone changes under 100 (below).
+    assert all(m.sum() > 500 for m in moved), [int(m.sum()) for m in moved]
+
+
+def test_animate_robot_at_rest__only_the_title_changes(tmp_path):
+    # The check above can fail: a robot that stays still gives the same picture every frame.
+    robot = SphereRobot(RobotParams.paper(), "quaternion")
+    x0 = robot.state_from_rotation(np.eye(3), d=[0.5] * 4)
+    still = simulate(robot, x0, "hold", np.linspace(0.0, 0.5, 6))
+    frames = _frames(animate(_traj(still), tmp_path / "still.gif", fps=10, view="fixed"))
+    assert len(frames) == 6
+    diff = [np.abs(_plot_area(f) - _plot_area(frames[0])).sum(axis=2) > 60 for f in frames]
+    assert max(int(d.sum()) for d in diff) < 100  # GIF palette noise on a few edge pixels
+    assert np.abs(frames[-1] - frames[0]).sum() > 0  # the time in the title does change
+
+
+def test_animate__subsamples_to_max_frames_and_reads_files(saved, tmp_path):
+    out = animate(saved / "mpc.json", tmp_path / "mpc.gif", fps=20, max_frames=7, view="follow")
+    assert Image.open(out).n_frames == 7
+    assert frame_times(np.linspace(0, 1, 41), fps=20, max_frames=7).size == 7
+    np.testing.assert_allclose(frame_times(np.array([0.0, 2.0]), fps=5, speed=2.0),
+                               np.linspace(0.0, 2.0, 6))
+
+
+def test_animate_euler_plan__writes_gif(tmp_path):
+    result = _rolling("euler", duration=0.5)
+    out = animate(_traj(result), tmp_path / "euler.gif", fps=8)
+    assert Image.open(out).n_frames == 5
+
+
+def _traj(result) -> Trajectory:
+    return Trajectory(t=result.t, x=result.x, state_names=result.state_names,
+                      params=RobotParams(**result.params), orientation=result.orientation)
+
+
+def test_load_trajectory__reads_simulation_plan_and_closed_loop(rolling, saved):
+    sim = load_trajectory(saved / "trajectory.npz")
+    plan = load_trajectory(saved / "plan.json")
+    mpc = load_trajectory(saved / "mpc.json")
+    assert (sim.kind, plan.kind, mpc.kind) == ("simulation", "plan", "closed loop")
+    for traj in (sim, plan, mpc):
+        assert traj.orientation == "quaternion"
+        assert traj.params == RobotParams.paper()
+        assert traj.state_names == rolling.state_names
+        np.testing.assert_array_equal(traj.x, rolling.x)
+        np.testing.assert_array_equal(traj.position, rolling.position)
+    assert sim.reference is None and plan.reference is None
+    np.testing.assert_allclose(mpc.reference, rolling.position + 0.05)
+    np.testing.assert_allclose(plan.targets, [rolling.position[20], rolling.position[-1]])
+    assert mpc.targets is None
+
+
+def test_load_trajectory__euler_layout_gives_euler(tmp_path):
+    result = _rolling("euler", duration=0.25)
+    result.save(tmp_path / "e.npz")
+    assert load_trajectory(tmp_path / "e.npz").orientation == "euler"
+
+
+@pytest.mark.parametrize("name, content, fragment", [
+    ("missing.npz", None, "no such file"),
+    ("result.txt", "hello", "unknown result format '.txt'"),
+    ("broken.json", "{not json", "not valid JSON"),
+    ("list.json", "[1, 2]", "not a result"),
+    ("nokeys.json", '{"t": [0, 1]}', "lacks x, state_names, params"),
+    ("broken.npz", "not a zip", "not a readable .npz file"),
+    ("shape.json", json.dumps({"t": [0, 1], "x": [[0] * 17], "params": {},
+                               "state_names": list(SphereRobot(orientation="quaternion")
+                                                   .state_names)}), "has shape (1, 17)"),
+    ("names.json", json.dumps({"t": [0], "x": [[0, 0]], "params": {},
+                               "state_names": ["a", "b"]}), "lack phi, theta, psi"),
+    ("params.json", json.dumps({"t": [0], "x": [[0] * 17], "params": {"radius": -1},
+                                "state_names": list(SphereRobot(orientation="quaternion")
+                                                    .state_names)}), "radius=-1.0 must be > 0"),
+])
+def test_load_trajectory__bad_file_names_the_file_and_the_fault(tmp_path, name, content,
+                                                                  fragment):
+    path = tmp_path / name
+    if content is not None:
+        path.write_text(content)
+    with pytest.raises(ValueError, match=None) as info:
+        load_trajectory(path)
+    assert str(path) in str(info.value) and fragment in str(info.value), str(info.value)
+
+
+def test_animate_cli__writes_a_gif_of_a_plan(saved, tmp_path, capsys):
+    out = tmp_path / "plan.gif"
+    assert run(["animate", str(saved / "plan.json"), "--out", str(out), "--fps", "5",
+                "--max-frames", "4"]) == 0
+    assert Image.open(out).n_frames == 4
+    assert "animated plan of 1 s in 4 frames" in capsys.readouterr().out
+
+
+def _cli_error(argv) -> str:
+    """The console script's one-line error (a real process: exit code and stderr)."""
+    proc = subprocess.run([*CLI, "animate", *argv], capture_output=True, text=True, check=False)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["{dir}/nothing.npz", "--out", "{dir}/a.gif"], "nothing.npz: no such file"),
+    (["{dir}/plan.json", "--out", "{dir}/a.png"], "suffix must be .gif or .mp4"),
+    (["{dir}/plan.json", "--out", "{dir}/a.gif", "--fps", "0"], "--fps '0' must be"),
+    (["{dir}/plan.json", "--out", "{dir}/a.gif", "--max-frames", "x"], "is not an integer"),
+    (["{dir}/plan.json"], "the following arguments are required: --out"),
+])
+def test_animate_cli__bad_input_gives_one_line_and_exit_2(saved, argv, fragment, capsys):
+    # In process (the same ``run`` the console script calls), to keep the suite fast.
+    assert run(["animate", *[a.format(dir=saved) for a in argv]]) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and fragment in lines[0], captured.err
+    assert not captured.out
+
+
+def test_animate_cli__unknown_format_and_missing_ffmpeg_exit_2(saved, tmp_path):
+    (tmp_path / "r.csv").write_text("t,x\n0,0\n")
+    assert "unknown result format '.csv'" in _cli_error([str(tmp_path / "r.csv"), "--out",
+                                                         str(tmp_path / "a.gif")])
+    if shutil.which("ffmpeg") is not None:
+        pytest.skip("ffmpeg is on PATH: the missing-ffmpeg message cannot be shown")
+    line = _cli_error([str(saved / "plan.json"), "--out", str(tmp_path / "a.mp4")])
+    assert "ffmpeg is missing" in line and ".gif" in line
+    assert not (tmp_path / "a.mp4").exists()
