@@ -156,6 +156,7 @@ def animate(trajectory: Trajectory | str | Path, out_path: str | Path, *, fps: f
     centre = np.column_stack([X[:, robot.index("x")], X[:, robot.index("y")], np.zeros(n)])
     circles = _great_circles()
     path_all = trajectory.position
+    upto = np.searchsorted(trajectory.t, times, side="right")
 
     fig = plt.figure(figsize=(5, 5))
     ax = fig.add_subplot(projection="3d")
@@ -210,7 +211,8 @@ def animate(trajectory: Trajectory | str | Path, out_path: str | Path, *, fps: f
         for i in range(4):
             rails[i].set_data_3d([c[0], ends[0, i]], [c[1], ends[1, i]], [c[2], ends[2, i]])
             dots[i].set_data_3d([masses[k, 0, i]], [masses[k, 1, i]], [masses[k, 2, i]])
-        trail_xy = centre[:k + 1, :2]
+        # The path so far from the result's own samples, which are finer than the frames.
+        trail_xy = np.vstack([path_all[:upto[k]], centre[k, :2]])
         if follow:
             set_window(float(c[0]), float(c[1]))
             # mplot3d does not clip lines to the axes: hide what lies outside the window.
@@ -220,7 +222,7 @@ def animate(trajectory: Trajectory | str | Path, out_path: str | Path, *, fps: f
                 ref = trajectory.reference
                 inside = np.abs(ref - c[:2]).max(axis=1, keepdims=True) <= half
                 ref_line.set_data_3d(*np.where(inside, ref, np.nan).T, np.full(len(ref), -R))
-        trail.set_data_3d(trail_xy[:, 0], trail_xy[:, 1], np.full(k + 1, -R))
+        trail.set_data_3d(trail_xy[:, 0], trail_xy[:, 1], np.full(len(trail_xy), -R))
         contact.set_data_3d([c[0]], [c[1]], [-R])
         title.set_text(f"{label}: t = {times[k]:.2f} s")
 
