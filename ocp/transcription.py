@@ -15,7 +15,6 @@ and fatrop rely on. The stage cost is integrated by the rectangle rule ``dt * l(
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any, Literal
@@ -30,7 +29,6 @@ from .problem import Problem
 __all__ = ["MultipleShooting", "Transcription", "transcribe"]
 
 _INTEGRATORS = ("rk4", "collocation")
-_THREADS = max(1, min(4, os.cpu_count() or 1))
 
 
 def _frozen(a: Any, dtype: Any = float) -> np.ndarray:
@@ -287,9 +285,9 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
     step = make_step(m.f, nx, nu, method.integrator, method.substeps)
     if method.compiled:
         step = compile_function(step.expand(), jacobian=True)
-    # Compiled steps are thread-safe C: evaluate the stages on every core.
-    mapped = step.map(N, "thread", _THREADS) if method.compiled else step.map(N)
-    xf, xs = mapped(X[:, :N], U, ca.repmat(dt, 1, N) if not ft else dt)
+    # A serial map: CasADi's thread map starts threads at every call, and with the stage
+    # Jacobians at about 80 us each that made the NLP Jacobian slower, not faster (measured).
+    xf, xs = step.map(N)(X[:, :N], U, ca.repmat(dt, 1, N) if not ft else dt)
     gap = xa[:, 1:] - (ca.vertcat(xf, Tk[:, :N]) if ft else xf)
 
     # Stage-local constraint rows (columns are stages k = 0..N-1).
