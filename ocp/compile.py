@@ -42,7 +42,7 @@ def _compiler() -> str | None:
     return None
 
 
-def compile_function(fn: ca.Function, *, jacobian: bool = True,
+def compile_function(fn: ca.Function, *, jacobian: bool | ca.Function = True,
                      flags: tuple[str, ...] = DEFAULT_FLAGS) -> ca.Function:
     """A compiled copy of ``fn`` (and of its Jacobian, which CasADi then uses for AD).
 
@@ -50,9 +50,10 @@ def compile_function(fn: ca.Function, *, jacobian: bool = True,
     ----------
     fn : casadi.Function
         An SX Function (or an MX one that generates self-contained C).
-    jacobian : bool
-        Also compile ``fn.jacobian()`` into the same library, so derivatives of calls to
-        the compiled Function are compiled too.
+    jacobian : bool or casadi.Function
+        Also compile ``fn.jacobian()`` (or the given Function, laid out and named like it)
+        into the same library, so derivatives of calls to the compiled Function are compiled
+        too.
     flags : tuple of str
         C compiler flags.
 
@@ -70,7 +71,9 @@ def compile_function(fn: ca.Function, *, jacobian: bool = True,
     with tempfile.TemporaryDirectory() as tmp:
         gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         gen.add(fn)
-        if jacobian:
+        if isinstance(jacobian, ca.Function):
+            gen.add(jacobian)
+        elif jacobian:
             gen.add(fn.jacobian())
         gen.generate(tmp + os.sep)
         source = Path(tmp, f"{name}.c").read_text()

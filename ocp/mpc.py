@@ -135,8 +135,10 @@ class MpcController:
                 raise ValueError("scheme='rti' needs a least-squares problem (stage_residual)")
             self._rti = self._build_rti()
         else:
+            # A cap of 20 was too low for the robot's cold start (29 iterations), and every
+            # step then failed from the same start; warm re-solves take about 4.
             so = o.solver or SolverOptions(
-                solver="ipopt", max_iter=20, tol=1e-6,
+                solver="ipopt", max_iter=100, tol=1e-6,
                 hessian="gauss-newton" if tr.problem.least_squares else "exact")
             self._solver = build_solver(tr, so)
 
@@ -197,13 +199,14 @@ class MpcController:
             self._memory = _Memory(tr.initial_guess(x0), np.zeros(tr.nw), np.zeros(tr.ng))
         mem = self._memory
         done = 0
-        for _ in range(iterations if self.options.scheme == "rti" else 1):
+        for _ in range(iterations if self.options.scheme == "rti" else 3):
             before = mem.w.copy()
             fallback_u = mem.w[tr.u_index[0]].copy()
             res = (self._rti_step if self.options.scheme == "rti" else self._full_step)(
                 mem, p, fallback_u)
             done += 1
-            if res.success and np.max(np.abs(mem.w - before)) < 1e-8:
+            if res.success and (self.options.scheme == "full"
+                                or np.max(np.abs(mem.w - before)) < 1e-8):
                 break
         mem.started = False
         return done
@@ -286,6 +289,11 @@ class MpcController:
                            iterations=result.iterations, solve_time_s=result.solve_time_s,
                            fallback=False)
         log.warning("MPC solve failed (%s); applying the shifted previous plan", result.status)
+        if np.all(np.isfinite(result.w)):
+            # Keep the solver's last iterate as the next start (primal only): restarting
+            # from the same shifted plan would fail the same way again.
+            mem.w = result.w
+            mem.lam_x, mem.lam_g = np.zeros(tr.nw), np.zeros(tr.ng)
         return MpcStep(u=fallback_u, success=False, status=result.status,
                        iterations=result.iterations, solve_time_s=result.solve_time_s,
                        fallback=True)

@@ -23,7 +23,7 @@ import casadi as ca
 import numpy as np
 
 from .compile import compile_function
-from .integrators import make_step
+from .integrators import make_step, rk4_step_jacobian
 from .problem import Problem
 
 __all__ = ["MultipleShooting", "Transcription", "transcribe"]
@@ -284,7 +284,8 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
 
     step = make_step(m.f, nx, nu, method.integrator, method.substeps)
     if method.compiled:
-        step = compile_function(step.expand(), jacobian=True)
+        jac = rk4_step_jacobian(m.f, nx, nu, method.substeps)
+        step = compile_function(step.expand(), jacobian=jac)
     # A serial map: CasADi's thread map starts threads at every call, and with the stage
     # Jacobians at about 80 us each that made the NLP Jacobian slower, not faster (measured).
     xf, xs = step.map(N)(X[:, :N], U, ca.repmat(dt, 1, N) if not ft else dt)

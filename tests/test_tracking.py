@@ -116,13 +116,6 @@ def test_tracking__push_moves_the_robot_off_and_the_controller_brings_it_back(
     assert pushed.metrics()["solver_failures"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: the full scheme with its defaults (IPOPT, Gauss-Newton, max_iter=20) never succeeds "
-    "on the robot: a cold solve needs 29 iterations, warm re-solves without duals 22-24 "
-    "(benchmark scenario); a "
-    "failed solve's iterate is discarded, so every step restarts from the same point and "
-    "fails again (20 of 20 steps here; 200 of 200 in benchmarks/mpc.py); the robot never "
-    "starts rolling. With max_iter=100 it passes (0 failures, max error 0.05 m)"))
 def test_tracking__full_scheme_tracks_a_line_without_failures(robot, reference) -> None:
     tracker = build_tracker(robot, TrackingSpec(scheme="full"))
     result = track(tracker, reference, duration=1.0, progress=False)
