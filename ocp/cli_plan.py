@@ -41,8 +41,9 @@ def add_plan(sub) -> None:
                         help="minimise the duration instead of fixing it")
     p.add_argument("--intervals", type=positive_int("--intervals"), default=40, metavar="N",
                    help="shooting intervals (default 40)")
-    p.add_argument("--substeps", type=positive_int("--substeps"), default=2, metavar="K",
-                   help="RK4 sub-steps per interval (default 2)")
+    p.add_argument("--substeps", type=positive_int("--substeps"), default=None, metavar="K",
+                   help="RK4 sub-steps per interval (default: a quarter of the robot's time "
+                        "scale sqrt(R/g) or finer, at least 2; 2 for the paper preset)")
     p.add_argument("--through", type=floats(2, "--through"), action="append", default=[],
                    metavar="X,Y", help="a waypoint of the centre [m]; repeat for more")
     add_common(p)
@@ -98,7 +99,7 @@ def run_plan(args) -> int:
 
     params = RobotParams.preset(args.preset)
     task = _task(args, params)
-    robot = SphereRobot(params, "quaternion", substeps=task.substeps)
+    robot = SphereRobot(params, "quaternion")
     start = time.perf_counter()
     planner = build_planner(robot, task, args.solver)
     build_s = time.perf_counter() - start

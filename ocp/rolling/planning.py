@@ -8,6 +8,7 @@ the generic layer does the transcription and the solving.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -86,8 +87,11 @@ class RollTask:
         Longest duration allowed with ``minimum_time`` [s].
     intervals : int
         Shooting intervals N.
-    substeps : int
-        RK4 sub-steps per interval.
+    substeps : int, optional
+        RK4 sub-steps per interval; default (``None``): enough that a sub-step is at most a
+        quarter of the robot's time scale ``sqrt(R / g)``, and at least 2 (2 for the paper's
+        robot on the default grid, 4 for the small prototype, whose open-loop replay otherwise
+        drifts by centimetres).
     waypoints : sequence of (x, y)
         Points the centre passes on the way [m], at nodes spaced by the path's length.
     path : PathReference, optional
@@ -117,7 +121,7 @@ class RollTask:
     minimum_time: bool = False
     max_horizon: float = 60.0
     intervals: int = 40
-    substeps: int = 2
+    substeps: int | None = None
     waypoints: tuple[tuple[float, float], ...] = ()
     path: PathReference | None = None
     track_weight: float = 100.0
@@ -144,6 +148,8 @@ class RollTask:
                 raise ValueError(f"{name}={v!r} must be a finite number >= 0")
         for name in ("intervals", "substeps"):
             v = getattr(self, name)
+            if name == "substeps" and v is None:
+                continue
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"{name}={v!r} must be an integer >= 1")
         if self.minimum_time and self.path is not None:
@@ -372,6 +378,13 @@ def infeasibility_message(robot: SphereRobot, task: RollTask, x0: np.ndarray,
         a_need > 0.5 * a_max else text
 
 
+def default_substeps(params: RobotParams, dt: float) -> int:
+    """RK4 sub-steps for an interval of ``dt`` seconds: sub-steps of at most a quarter of
+    ``sqrt(R / g)``, the time scale of the robot's rocking, and at least 2."""
+    scale = math.sqrt(params.radius / max(params.gravity, 1e-9))
+    return max(2, math.ceil(dt / (0.25 * scale) - 1e-9))
+
+
 def build_planner(robot: SphereRobot, task: RollTask, solver: str = "ipopt") -> Planner:
     """Build the problem, its transcription and its solver once.
 
@@ -385,6 +398,9 @@ def build_planner(robot: SphereRobot, task: RollTask, solver: str = "ipopt") -> 
     if not isinstance(task, RollTask):
         raise ValueError(f"task must be a RollTask, not {type(task).__name__}")
     options, method = solver_setup(solver, minimum_time=task.minimum_time)
+    if task.substeps is None:
+        task = dataclasses.replace(task, substeps=default_substeps(
+            robot.params, task.horizon / task.intervals))
     p = robot.params
     nx, N = robot.nx, task.intervals
     lo, hi = _rail_bounds(robot, task)
