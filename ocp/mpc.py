@@ -46,15 +46,13 @@ class MpcOptions:
     qp_iter_max : int
         For ``"rti"``: HPIPM's iteration cap.
     qp_tol : float
-        For ``"rti"``: HPIPM's residual tolerances. 1e-4 is far below the error of a single
-        SQP step and saves two of eleven QP iterations against 1e-6 (same tracking error on
-        the reference scenario to 1e-5 m).
+        For ``"rti"``: HPIPM's residual tolerances.
     """
 
     scheme: Literal["rti", "full"] = "rti"
     solver: SolverOptions | None = None
     qp_iter_max: int = 50
-    qp_tol: float = 1e-4
+    qp_tol: float = 1e-6
 
     def __post_init__(self) -> None:
         if self.scheme not in ("rti", "full"):
