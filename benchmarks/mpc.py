@@ -34,7 +34,14 @@ import numpy as np
 from ocp.mpc import MpcController, MpcOptions
 from ocp.rolling.planning import rest_state
 from ocp.rolling.references import PathReference, benchmark_path
-from ocp.rolling.tracking import Tracker, TrackingSpec, build_tracker, mismatched, track
+from ocp.rolling.tracking import (
+    Tracker,
+    TrackingSpec,
+    build_tracker,
+    mismatched,
+    track,
+    tracking_residuals,
+)
 from ocp.solvers import SolverOptions
 from sphererobot import RobotParams, SphereRobot
 from sphererobot.plant import Plant
@@ -94,31 +101,6 @@ def run_ours(robot: SphereRobot, reference: PathReference, duration: float) -> d
 
 
 # -- do-mpc ----------------------------------------------------------------------------------
-
-def tracking_residuals(robot: SphereRobot, s: TrackingSpec):
-    """Our tracker's stage and terminal residuals (``ocp.rolling.tracking``) without the slack."""
-    p = robot.params
-    ix, iy = robot.index("x"), robot.index("y")
-    iw = [robot.index(n) for n in ("wx", "wy", "wz")]
-
-    def centre_velocity(x):
-        w_world = ca.mtimes(robot.rotation(x), x[iw])
-        return p.radius * ca.vertcat(w_world[1], -w_world[0])  # eqs. (24)-(25)
-
-    def stage(x, tau, r):
-        spin = ca.mtimes(robot.rotation(x)[2, :], x[iw])
-        return ca.vertcat(s.position_weight * (ca.vertcat(x[ix], x[iy]) - r[0:2]),
-                          s.velocity_weight * (centre_velocity(x) - r[2:4]),
-                          s.velocity_weight * spin,
-                          s.velocity_weight * x[robot.rail_rate_indices],
-                          s.torque_weight * tau)
-
-    def terminal(x, r):
-        return ca.vertcat(s.terminal_weight * (ca.vertcat(x[ix], x[iy]) - r[0:2]),
-                          s.velocity_weight * (centre_velocity(x) - r[2:4]))
-
-    return stage, terminal
-
 
 def run_do_mpc(robot: SphereRobot, reference: PathReference, duration: float) -> dict | None:
     """do-mpc on our dynamics against our Plant; ``None`` when do-mpc is not installed."""

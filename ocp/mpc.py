@@ -148,8 +148,6 @@ class MpcController:
         N = tr.problem.intervals
         w = ca.MX.sym("w", tr.nw)
         p = ca.MX.sym("p", tr.np)
-        lam_x = ca.MX.sym("lam_x", tr.nw)
-        lam_g = ca.MX.sym("lam_g", tr.ng)
         g, jac_g = tr.jac_g_function(w, p)
         res, jac_res = tr.residual_function(w, p)
         f_other = ca.Function("f_other", [tr.nlp["x"], tr.nlp["p"]], [tr.f_other])

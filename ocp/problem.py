@@ -14,7 +14,6 @@ where ``r`` is a time-varying reference that, like ``x0``, is given at solve tim
 from __future__ import annotations
 
 import inspect
-
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from numbers import Real

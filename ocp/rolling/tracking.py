@@ -30,7 +30,7 @@ from .planning import rest_state
 from .references import PathReference
 
 __all__ = ["SlackedRobot", "Tracker", "TrackingResult", "TrackingSpec", "build_tracker",
-           "mismatched", "track"]
+           "mismatched", "track", "tracking_residuals"]
 
 log = logging.getLogger(__name__)
 
@@ -139,6 +139,36 @@ class Tracker:
         self.controller.warm_up(x0, self.refs(reference, 0.0), iterations)
 
 
+def tracking_residuals(robot: SphereRobot, spec: TrackingSpec):
+    """The tracking cost's stage residual ``(x, tau, r)`` and terminal residual ``(x, r)``.
+
+    ``r`` is the reference position and velocity ``(x, y, vx, vy)`` at the node. The stage
+    residual holds the weighted position and centre-velocity errors, the spin about the
+    vertical, the rail speeds and the torques; the cost is half its squared norm.
+    """
+    p = robot.params
+    ix, iy = robot.index("x"), robot.index("y")
+    iw = [robot.index(n) for n in ("wx", "wy", "wz")]
+
+    def centre_velocity(x):
+        w_world = ca.mtimes(robot.rotation(x), x[iw])
+        return p.radius * ca.vertcat(w_world[1], -w_world[0])  # eqs. (24)-(25)
+
+    def stage(x, tau, r):
+        spin = ca.mtimes(robot.rotation(x)[2, :], x[iw])
+        return ca.vertcat(spec.position_weight * (ca.vertcat(x[ix], x[iy]) - r[0:2]),
+                          spec.velocity_weight * (centre_velocity(x) - r[2:4]),
+                          spec.velocity_weight * spin,
+                          spec.velocity_weight * x[robot.rail_rate_indices],
+                          spec.torque_weight * tau)
+
+    def terminal(x, r):
+        return ca.vertcat(spec.terminal_weight * (ca.vertcat(x[ix], x[iy]) - r[0:2]),
+                          spec.velocity_weight * (centre_velocity(x) - r[2:4]))
+
+    return stage, terminal
+
+
 def build_tracker(robot: SphereRobot, spec: TrackingSpec | None = None) -> Tracker:
     """Build the MPC problem, its transcription and its solver once."""
     spec = spec or TrackingSpec()
@@ -153,26 +183,11 @@ def build_tracker(robot: SphereRobot, spec: TrackingSpec | None = None) -> Track
                          f"[{p.rail_min}, {p.rail_max}] m")
     tl = spec.torque_limit if spec.torque_limit is not None else p.torque_limit
     model = SlackedRobot(robot)
-    ix, iy = robot.index("x"), robot.index("y")
-    iw = [robot.index(n) for n in ("wx", "wy", "wz")]
     rails = robot.rail_indices
-
-    def centre_velocity(x):
-        w_world = ca.mtimes(robot.rotation(x), x[iw])
-        return p.radius * ca.vertcat(w_world[1], -w_world[0])  # eqs. (24)-(25)
+    stage, terminal = tracking_residuals(robot, spec)
 
     def residual(x, u, r):
-        # Position and velocity errors, spin about the vertical and rail speeds kept small.
-        spin = ca.mtimes(robot.rotation(x)[2, :], x[iw])
-        return ca.vertcat(spec.position_weight * (ca.vertcat(x[ix], x[iy]) - r[0:2]),
-                          spec.velocity_weight * (centre_velocity(x) - r[2:4]),
-                          spec.velocity_weight * spin,
-                          spec.velocity_weight * x[robot.rail_rate_indices],
-                          spec.torque_weight * u[:4], math.sqrt(spec.slack_weight) * u[4])
-
-    def terminal(x, r):
-        return ca.vertcat(spec.terminal_weight * (ca.vertcat(x[ix], x[iy]) - r[0:2]),
-                          spec.velocity_weight * (centre_velocity(x) - r[2:4]))
+        return ca.vertcat(stage(x, u[:4], r), math.sqrt(spec.slack_weight) * u[4])
 
     def soft_rails(x, u):
         d = ca.vertcat(*[x[i] for i in rails])
