@@ -130,6 +130,10 @@ def run_plan(args) -> int:
                   f"miss to plan {v['miss_to_plan_m']:.3g} m, "
                   f"max deviation {v['max_deviation_m']:.3g} m"
                   + (f", stopped: {v['stop_reason']}" if v["stop_reason"] else ""))
+            if v["miss_to_plan_m"] > 1e-2 or v["stop_reason"]:
+                print("warning: open loop the replay leaves the plan (the roll is sensitive to "
+                      "small errors); try more --substeps or --intervals, or track the plan "
+                      "with feedback (sphererobot mpc)")
     print(f"wrote {out / 'plan.json'}, {out / 'plan.npz'}, {out / 'plan.png'}")
     if not r.success:
         print(f"error: {' '.join(plan.message.split())}", file=sys.stderr)
