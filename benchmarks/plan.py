@@ -57,11 +57,14 @@ def bench_solver(robot: SphereRobot, name: str, repeats: int) -> dict:
     x0 = plan.start.copy()
     x0[robot.index("x")] += 1e-3
     warm = [planner.solve(x0, warm_start=plan.result) for _ in range(repeats)]
+    same = [planner.solve(warm_start=plan.result) for _ in range(repeats)]
     miss = replay(plan)
     return {
         "solver": name, "build_s": build_s,
         "cold_s": statistics.median(p.result.solve_time_s for p in cold),
         "warm_s": statistics.median(p.result.solve_time_s for p in warm),
+        "same_s": statistics.median(p.result.solve_time_s for p in same),
+        "iter_same": same[-1].result.iterations,
         "iter_cold": plan.result.iterations, "iter_warm": warm[-1].result.iterations,
         "objective": plan.result.cost, "miss_target": miss["miss_to_target_m"],
         "miss_plan": miss["miss_to_plan_m"],
@@ -180,9 +183,11 @@ def main() -> None:
     print("P1: paper preset, (0, 0) -> (2, 0) m rest to rest in 4 s, N = 40, RK4 x 2, "
           "0 <= d_i <= 0.9 m, |tau_i| <= 5 N m")
     print(f"times: solver wall time, median of {args.repeats}; warm = from the solution with "
-          "x0 nudged by 1e-3 m; miss = replay through cvodes at 1e-12\n")
-    header = (f"{'solver':<12} {'build s':>8} {'cold s':>8} {'warm s':>8} {'iter':>5} "
-              f"{'iter w':>6} {'objective':>11} {'miss tgt m':>10} {'miss plan m':>11}  status")
+          "x0 nudged by 1e-3 m; same = the unchanged problem from its solution (primal and "
+          "dual); miss = replay through cvodes at 1e-12\n")
+    header = (f"{'solver':<12} {'build s':>8} {'cold s':>8} {'warm s':>8} {'same s':>8} "
+              f"{'iter':>5} {'iter w':>6} {'iter s':>6} {'objective':>11} {'miss tgt m':>10} "
+              f"{'miss plan m':>11}  status")
     print(header)
     print("-" * len(header))
     rows = []
@@ -221,8 +226,10 @@ def main() -> None:
 
 def _print_row(r: dict) -> None:
     iw = "-" if r["iter_warm"] is None else str(r["iter_warm"])
-    print(f"{r['solver']:<12} {r['build_s']:8.2f} {r['cold_s']:8.3f} {r['warm_s']:8.3f} "
-          f"{r['iter_cold']:5d} {iw:>6} {r['objective']:11.6f} {r['miss_target']:10.2e} "
+    same = f"{r['same_s']:8.3f}" if "same_s" in r else f"{'-':>8}"
+    i_same = str(r.get("iter_same", "-"))
+    print(f"{r['solver']:<12} {r['build_s']:8.2f} {r['cold_s']:8.3f} {r['warm_s']:8.3f} {same} "
+          f"{r['iter_cold']:5d} {iw:>6} {i_same:>6} {r['objective']:11.6f} {r['miss_target']:10.2e} "
           f"{r['miss_plan']:11.2e}  {r['status']}", flush=True)
 
 
