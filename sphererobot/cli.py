@@ -220,6 +220,8 @@ def run(argv: Sequence[str] | None = None, extra: Sequence[Callable] = ()) -> in
         args = parser.parse_args(argv)
         if args.command is None:
             parser.print_help()
+            print("error: sphererobot: a command is required (see the list above)",
+                  file=sys.stderr)
             return 2
         logging.basicConfig(level=logging.INFO if args.verbose else logging.ERROR,
                             format="%(levelname)s %(name)s: %(message)s")
