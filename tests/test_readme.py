@@ -63,3 +63,16 @@ def test_readme__dynamics_benchmark_prints_its_figures():
     # f stays small enough for optimisation with exact derivatives (issue: no 100 ms Hessians).
     assert all(int(r[2]) < 2000 for r in rows if r[1] == "f")
     assert "Figure 4 simulation" in proc.stdout
+
+
+def test_readme__plan_and_mpc_benchmarks_print_their_tables():
+    plan = subprocess.run([sys.executable, str(ROOT / "benchmarks/plan.py"), "--fast",
+                           "--repeats", "1"], capture_output=True, text=True, timeout=900)
+    assert plan.returncode == 0, plan.stderr
+    row = next(line.split() for line in plan.stdout.splitlines() if line.startswith("ipopt "))
+    assert row[-1] == "Solve_Succeeded"
+    assert float(row[-2]) < 1e-2  # replay miss to the plan [m]
+    mpc = subprocess.run([sys.executable, str(ROOT / "benchmarks/mpc.py"), "--duration", "2",
+                          "--no-do-mpc"], capture_output=True, text=True, timeout=900)
+    assert mpc.returncode == 0, mpc.stderr
+    assert "rti nominal" in mpc.stdout and "goals (issue 5)" in mpc.stdout

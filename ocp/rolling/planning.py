@@ -422,7 +422,8 @@ def build_planner(robot: SphereRobot, task: RollTask, solver: str = "ipopt") -> 
 
     def terminal(x, r):
         parts = []
-        if task.path is None or task.target is not None:
+        if task.target is not None or task.rest_at_end:
+            # A followed path ends at rest at its end point, like a point-to-point roll.
             parts.append(ca.vertcat(x[ix], x[iy]) - target)
         if task.rest_at_end:
             parts += [x[vel], com_offset(robot, x)]
