@@ -5,11 +5,18 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import math
 import time
 from pathlib import Path
 
-from sphererobot.cli import add_common, choice, floats, positive, positive_int, write_json
+from sphererobot.cli import (
+    add_common,
+    choice,
+    floats,
+    number,
+    positive,
+    positive_int,
+    write_json,
+)
 
 __all__ = ["add_demo", "add_mpc", "run_demo", "run_mpc"]
 
@@ -30,26 +37,6 @@ def _push_arg(text: str) -> list[float]:
     if values[0] < 0:
         raise argparse.ArgumentTypeError(f"--push time {values[0]} must be >= 0")
     return values
-
-
-def _fraction(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--mismatch {text!r} is not a number") from None
-    if not (math.isfinite(v) and -0.5 < v < 1.0):
-        raise argparse.ArgumentTypeError(f"--mismatch {text!r} must be in (-0.5, 1), e.g. 0.1")
-    return v
-
-
-def _nonnegative(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--noise {text!r} is not a number") from None
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"--noise {text!r} must be a finite number >= 0")
-    return v
 
 
 def add_mpc(sub) -> None:
@@ -73,10 +60,11 @@ def add_mpc(sub) -> None:
                    help="prediction intervals (default 20)")
     p.add_argument("--scheme", type=choice("scheme", ("rti", "full")), default="rti",
                    help="rti: one SQP step per period; full: solve to tolerance")
-    p.add_argument("--mismatch", type=_fraction, default=0.0, metavar="F",
+    p.add_argument("--mismatch", type=number("--mismatch", above=-0.5, below=1.0), default=0.0,
+                   metavar="F",
                    help="plant parameters off by this fraction (masses, inertia, radius, "
                         "damping), e.g. 0.1")
-    p.add_argument("--noise", type=_nonnegative, default=0.0, metavar="SIGMA",
+    p.add_argument("--noise", type=number("--noise", at_least=0.0), default=0.0, metavar="SIGMA",
                    help="measurement noise on x, y and the mass distances [m]")
     p.add_argument("--push", type=_push_arg, metavar="T,FX,FY",
                    help="a 0.1 s horizontal push on the centre at time T [s, N, N]")

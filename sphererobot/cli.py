@@ -51,19 +51,32 @@ def floats(count: int | None, name: str) -> Callable[[str], list[float]]:
     return parse
 
 
-def positive(name: str) -> Callable[[str], float]:
-    """An argparse type: a finite number > 0."""
+def number(name: str, *, above: float | None = None, below: float | None = None,
+           at_least: float | None = None) -> Callable[[str], float]:
+    """An argparse type: a finite number, ``> above``, ``< below`` and ``>= at_least``."""
+    parts = [f"> {above:g}" if above is not None else "",
+             f">= {at_least:g}" if at_least is not None else "",
+             f"< {below:g}" if below is not None else ""]
+    allowed = " and ".join(p for p in parts if p)
 
     def parse(text: str) -> float:
         try:
             v = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} {text!r} is not a number") from None
-        if not (math.isfinite(v) and v > 0):
-            raise argparse.ArgumentTypeError(f"{name} {text!r} must be a finite number > 0")
+        ok = math.isfinite(v) and (above is None or v > above) and (
+            below is None or v < below) and (at_least is None or v >= at_least)
+        if not ok:
+            raise argparse.ArgumentTypeError(
+                f"{name} {text!r} must be a finite number" + (f" {allowed}" if allowed else ""))
         return v
 
     return parse
+
+
+def positive(name: str) -> Callable[[str], float]:
+    """An argparse type: a finite number > 0."""
+    return number(name, above=0.0)
 
 
 def positive_int(name: str) -> Callable[[str], int]:
