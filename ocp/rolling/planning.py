@@ -176,9 +176,8 @@ class RollTask:
     @property
     def end_point(self) -> tuple[float, float]:
         """The target, or the end of the path."""
-        if self.target is not None:
-            return self.target
-        assert self.path is not None
+        if self.target is not None or self.path is None:  # __post_init__ ensures one of them
+            return self.target  # type: ignore[return-value]
         return tuple(self.path.position(self.horizon).tolist())  # type: ignore[return-value]
 
 
