@@ -200,3 +200,13 @@ def test_animate_cli__unknown_format_and_missing_ffmpeg_exit_2(saved, tmp_path):
     line = _cli_error([str(saved / "plan.json"), "--out", str(tmp_path / "a.mp4")])
     assert "ffmpeg is missing" in line and ".gif" in line
     assert not (tmp_path / "a.mp4").exists()
+
+
+@pytest.mark.skipif(shutil.which("ffmpeg") is None, reason="ffmpeg is not installed")
+def test_animate__writes_mp4_where_ffmpeg_exists(saved, tmp_path):
+    out = tmp_path / "plan.mp4"
+    assert run(["animate", str(saved / "plan.json"), "--out", str(out), "--max-frames", "12"]) == 0
+    probe = subprocess.run(["ffprobe", "-v", "error", "-count_frames", "-select_streams", "v:0",
+                            "-show_entries", "stream=nb_read_frames", "-of", "csv=p=0",
+                            str(out)], capture_output=True, text=True)
+    assert probe.returncode == 0 and int(probe.stdout.strip()) == 12
