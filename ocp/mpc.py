@@ -47,14 +47,21 @@ class MpcOptions:
         For ``"rti"``: HPIPM's iteration cap.
     qp_tol : float
         For ``"rti"``: HPIPM's residual tolerances.
+    qp_mode : {"speed", "speed_abs", "balance", "robust"}
+        For ``"rti"``: HPIPM's mode. ``"speed_abs"`` stops on absolute residuals and skips
+        some of the work of ``"speed"``.
     """
 
     scheme: Literal["rti", "full"] = "rti"
     solver: SolverOptions | None = None
     qp_iter_max: int = 50
     qp_tol: float = 1e-6
+    qp_mode: Literal["speed", "speed_abs", "balance", "robust"] = "speed"
 
     def __post_init__(self) -> None:
+        if self.qp_mode not in ("speed", "speed_abs", "balance", "robust"):
+            raise ValueError(f"qp_mode={self.qp_mode!r} is not allowed; choose speed, "
+                             "speed_abs, balance or robust")
         if self.scheme not in ("rti", "full"):
             raise ValueError(f"scheme={self.scheme!r} is not allowed; choose 'rti' or 'full'")
         if isinstance(self.qp_iter_max, bool) or not isinstance(self.qp_iter_max, int) \
@@ -149,16 +156,18 @@ class MpcController:
         w = ca.MX.sym("w", tr.nw)
         p = ca.MX.sym("p", tr.np)
         g, jac_g = tr.jac_g_function(w, p)
-        res, jac_res = tr.residual_function(w, p)
-        f_other = ca.Function("f_other", [tr.nlp["x"], tr.nlp["p"]], [tr.f_other])
-        grad_other = ca.gradient(f_other(w, p), w)
-        hess_other = ca.hessian(f_other(w, p), w)[0]
-        hess = ca.mtimes(jac_res.T, jac_res) + hess_other
-        grad = ca.mtimes(jac_res.T, res) + grad_other
+        # The Gauss-Newton cost model involves no step, so it expands to SX: evaluated by
+        # the SX machine it costs a fraction of the MX graph it comes from.
+        wc, pc = tr.nlp["x"], tr.nlp["p"]
+        res, jac_res = tr.residual_function(wc, pc)
+        cost = ca.Function("rti_cost", [wc, pc], [
+            ca.mtimes(jac_res.T, jac_res) + ca.hessian(tr.f_other, wc)[0],
+            ca.mtimes(jac_res.T, res) + ca.gradient(tr.f_other, wc)]).expand()
+        hess, grad = cost(w, p)
         qp_opts = {
             "N": N, "nx": list(tr.stage_nx), "nu": list(tr.stage_nu), "ng": list(tr.stage_ng),
             "error_on_fail": False, "print_problem": False,
-            "hpipm": {"mode": "speed", "iter_max": o.qp_iter_max,
+            "hpipm": {"mode": o.qp_mode, "iter_max": o.qp_iter_max,
                       **{f"res_{k}_max": o.qp_tol for k in "gbdm"}, "warm_start": 0},
         }
         self._qp = ca.conic("rti_qp", "hpipm", {"h": hess.sparsity(), "a": jac_g.sparsity()},

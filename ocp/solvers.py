@@ -95,6 +95,8 @@ def _nlpsol_options(tr: Transcription, o: SolverOptions, warm: bool) -> dict:
     opts: dict[str, Any] = {"print_time": verbose, "error_on_fail": False}
     if o.jit:
         opts |= {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}}
+    if tr.explicit_jac_g is not None and o.solver in ("ipopt", "fatrop"):
+        opts["jac_g"] = tr.explicit_jac_g  # sqpmethod takes jac_fg instead; it keeps AD
     if o.hessian == "gauss-newton":
         hess = tr.hess_gauss_newton
         opts["hess_lag"] = hess.expand() if tr.method.expand or tr.method.compiled else hess

@@ -129,6 +129,7 @@ class Transcription:
     stage_nu: tuple[int, ...]
     stage_ng: tuple[int, ...]
     residual_size: int
+    explicit_jac_g: ca.Function | None = None
 
     @property
     def nw(self) -> int:
@@ -161,6 +162,8 @@ class Transcription:
     @cached_property
     def jac_g_function(self) -> ca.Function:
         """``nlp_jac_g(x, p) -> (g, jac_g_x)``."""
+        if self.explicit_jac_g is not None:
+            return self.explicit_jac_g
         w, p, g = self.nlp["x"], self.nlp["p"], self.nlp["g"]
         return ca.Function("nlp_jac_g", [w, p], [g, ca.jacobian(g, w)],
                            ["x", "p"], ["g", "jac_g_x"])
@@ -289,39 +292,49 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
     # A serial map: CasADi's thread map starts threads at every call, and with the stage
     # Jacobians at about 80 us each that made the NLP Jacobian slower, not faster (measured).
     xf, xs = step.map(N)(X[:, :N], U, ca.repmat(dt, 1, N) if not ft else dt)
-    gap = xa[:, 1:] - (ca.vertcat(xf, Tk[:, :N]) if ft else xf)
-
-    # Stage-local constraint rows (columns are stages k = 0..N-1).
-    # Bounds per stage: rows (N, n) so that node-wise path bounds fit in.
-    blocks, lo_rows, hi_rows = [gap], [np.zeros((N, nxa))], [np.zeros((N, nxa))]
     xs_sym, u_sym, r_sym = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("r", nr)
-    if pr.n_path:
-        h = ca.Function("h", [xs_sym, u_sym, r_sym],
-                        [ca.SX(pr.path_constraint_function()(xs_sym, u_sym, r_sym))])
-        blocks.append(h.map(N)(X[:, :N], U, R[:, :N]))
-        path_lo, path_hi = pr.path_bounds()
-        lo_rows.append(path_lo)
-        hi_rows.append(path_hi)
-    bounded = np.flatnonzero(np.isfinite(pr.lbx) | np.isfinite(pr.ubx))
-    n_inner = method.substeps - 1
-    if method.bound_substeps and n_inner and bounded.size:
-        # xs is nx x (N * n_inner); regroup so stage k's inner states form column k.
-        sub = ca.reshape(xs[bounded.tolist(), :], bounded.size * n_inner, N)
-        blocks.append(sub)
-        lo_rows.append(np.tile(pr.lbx[bounded], (N, n_inner)))
-        hi_rows.append(np.tile(pr.ubx[bounded], (N, n_inner)))
-    G = ca.vertcat(*blocks)
-    lo_stage, hi_stage = np.hstack(lo_rows), np.hstack(hi_rows)
-    init = X[:, 0] - p[:nx]
-    g_parts = [G[:nxa, 0], init, G[nxa:, 0], ca.vec(G[:, 1:])]
-    lbg = [lo_stage[0, :nxa], np.zeros(nx), lo_stage[0, nxa:], lo_stage[1:].ravel()]
-    ubg = [hi_stage[0, :nxa], np.zeros(nx), hi_stage[0, nxa:], hi_stage[1:].ravel()]
-    if pr.n_terminal:
-        hN = ca.Function("hN", [xs_sym, r_sym], [ca.SX(pr.terminal_constraints(xs_sym, r_sym))])
-        g_parts.append(hN(X[:, N], R[:, N]))
-        lbg.append(pr.lbg_terminal)
-        ubg.append(pr.ubg_terminal)
-    g = ca.vertcat(*g_parts)
+    h = ca.Function("h", [xs_sym, u_sym, r_sym],
+                    [ca.SX(pr.path_constraint_function()(xs_sym, u_sym, r_sym))]) \
+        if pr.n_path else None
+    hN = ca.Function("hN", [xs_sym, r_sym], [ca.SX(pr.terminal_constraints(xs_sym, r_sym))]) \
+        if pr.n_terminal else None
+
+    def assemble(xa, X, U, R, p, Tk, xf, xs):
+        """g and its bounds, in stage order, from the layout and the steps' outputs."""
+        gap = xa[:, 1:] - (ca.vertcat(xf, Tk[:, :N]) if ft else xf)
+
+        # Stage-local constraint rows (columns are stages k = 0..N-1).
+        # Bounds per stage: rows (N, n) so that node-wise path bounds fit in.
+        blocks, lo_rows, hi_rows = [gap], [np.zeros((N, nxa))], [np.zeros((N, nxa))]
+        if pr.n_path:
+            blocks.append(h.map(N)(X[:, :N], U, R[:, :N]))
+            path_lo, path_hi = pr.path_bounds()
+            lo_rows.append(path_lo)
+            hi_rows.append(path_hi)
+        bounded = np.flatnonzero(np.isfinite(pr.lbx) | np.isfinite(pr.ubx))
+        n_inner = method.substeps - 1
+        if method.bound_substeps and n_inner and bounded.size:
+            # xs is nx x (N * n_inner); regroup so stage k's inner states form column k.
+            sub = ca.reshape(xs[bounded.tolist(), :], bounded.size * n_inner, N)
+            blocks.append(sub)
+            lo_rows.append(np.tile(pr.lbx[bounded], (N, n_inner)))
+            hi_rows.append(np.tile(pr.ubx[bounded], (N, n_inner)))
+        G = ca.vertcat(*blocks)
+        lo_stage, hi_stage = np.hstack(lo_rows), np.hstack(hi_rows)
+        init = X[:, 0] - p[:nx]
+        g_parts = [G[:nxa, 0], init, G[nxa:, 0], ca.vec(G[:, 1:])]
+        lbg = [lo_stage[0, :nxa], np.zeros(nx), lo_stage[0, nxa:], lo_stage[1:].ravel()]
+        ubg = [hi_stage[0, :nxa], np.zeros(nx), hi_stage[0, nxa:], hi_stage[1:].ravel()]
+        if pr.n_terminal:
+            g_parts.append(hN(X[:, N], R[:, N]))
+            lbg.append(pr.lbg_terminal)
+            ubg.append(pr.ubg_terminal)
+        g = ca.vertcat(*g_parts)
+        return g, lo_stage, hi_stage, lbg, ubg
+
+    g, lo_stage, hi_stage, lbg, ubg = assemble(xa, X, U, R, p, Tk if ft else None, xf, xs)
+    jac_g = _assembled_jacobian(step, w, p, assemble, nw, ns, nxa, nx, nu, nr, N, ft,
+                                pr.horizon, method.substeps) if method.compiled else None
     lbg_a, ubg_a = np.concatenate(lbg), np.concatenate(ubg)
 
     # Cost: f = 1/2 |res|^2 + f_other.
@@ -372,5 +385,60 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
         x_index=_frozen(x_index, int), u_index=_frozen(u_index, int),
         t_index=None if t_index is None else _frozen(t_index, int),
         stage_nx=(nxa,) * (N + 1), stage_nu=(nu,) * N + (0,), stage_ng=stage_ng,
-        residual_size=int(residual.numel()),
+        residual_size=int(residual.numel()), explicit_jac_g=jac_g,
     )
+
+
+def _split(w, p, nx, nxa, ns, nr, N, ft, horizon):
+    """The layout of w and p for symbols of any kind (MX or SX)."""
+    stages = ca.reshape(w[: N * ns], ns, N)
+    xa = ca.horzcat(stages[:nxa, :], w[N * ns:])
+    X, U = xa[:nx, :], stages[nxa:, :]
+    R = ca.reshape(p[nx:], nr, N + 1)
+    Tk = xa[nx, :] if ft else None
+    dt = Tk[:, :N] / N if ft else ca.DM.ones(1, N) * (horizon / N)
+    return xa, X, U, R, Tk, dt
+
+
+def _assembled_jacobian(step, w, p, assemble, nw, ns, nxa, nx, nu, nr, N, ft, horizon,
+                        substeps) -> ca.Function:
+    """``nlp_jac_g(x, p) -> (g, jac_g_x)`` with the stage Jacobians placed by one SX copy.
+
+    CasADi's AD of the MX graph evaluates the compiled stage Jacobians fast but spends as
+    long again assembling the sparse NLP Jacobian from them. Here the constraints are built
+    once more in SX with each step replaced by a linear model whose coefficients are symbols;
+    the SX Jacobian of that is the NLP Jacobian as a function of those coefficients (a copy
+    of each, plus the cheap path-constraint derivatives), and the compiled Jacobian feeds
+    them in one mapped call.
+    """
+    jac = step.jacobian()
+    ws, ps = ca.SX.sym("w", nw), ca.SX.sym("p", p.numel())
+    xa, X, U, R, Tk, dt = _split(ws, ps, nx, nxa, ns, nr, N, ft, horizon)
+    n_inner = substeps - 1
+    coeffs, nz = [], []
+    for j in range(6):
+        sp = jac.sparsity_out(j)
+        syms = [ca.SX.sym(f"c{j}_{k}", sp) for k in range(N)]
+        coeffs.append(syms)
+        nz += [s_.nz[:] for s_ in syms]  # j-major, k-minor
+    xf_cols, xs_cols = [], []
+    for k in range(N):
+        dx, du, dtk = X[:, k], U[:, k], dt[:, k]
+        xf_cols.append(ca.mtimes(coeffs[0][k], dx) + ca.mtimes(coeffs[1][k], du)
+                       + coeffs[2][k] * dtk)
+        if n_inner:
+            lin = ca.mtimes(coeffs[3][k], dx) + ca.mtimes(coeffs[4][k], du) + coeffs[5][k] * dtk
+            xs_cols.append(ca.reshape(lin, nx, n_inner))
+    xf_s = ca.horzcat(*xf_cols)
+    xs_s = ca.horzcat(*xs_cols) if xs_cols else ca.SX(nx, 0)
+    g_s = assemble(xa, X, U, R, ps, Tk, xf_s, xs_s)[0]
+    c = ca.vertcat(*nz)
+    place = ca.Function("place_jac_g", [ws, ps, c], [ca.jacobian(g_s, ws)])
+    # The MX side: g itself, and the stage Jacobians from the compiled step, mapped.
+    xam, Xm, Um, Rm, Tkm, dtm = _split(w, p, nx, nxa, ns, nr, N, ft, horizon)
+    blocks = jac.map(N)(Xm[:, :N], Um, dtm, 0, 0)
+    cm = ca.vertcat(*[b.nz[:] for b in blocks])
+    xf, xs = step.map(N)(Xm[:, :N], Um, dtm)
+    g = assemble(xam, Xm, Um, Rm, p, Tkm, xf, xs)[0]
+    return ca.Function("nlp_jac_g", [w, p], [g, place(w, p, cm)], ["x", "p"],
+                       ["g", "jac_g_x"])

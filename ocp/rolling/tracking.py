@@ -200,9 +200,11 @@ def build_tracker(robot: SphereRobot, spec: TrackingSpec | None = None) -> Track
         lbg=[lo] * 4 + [-np.inf] * 4, ubg=[np.inf] * 4 + [hi] * 4, n_ref=4)
     tr = transcribe(problem, MultipleShooting(substeps=spec.substeps, compiled=True,
                                               bound_substeps=False))
-    # A QP tolerance of 1e-4 is far below the error of one SQP step per period and saves two
-    # of eleven HPIPM iterations against 1e-6 (tracking error unchanged to 1e-5 m).
-    controller = MpcController(tr, MpcOptions(scheme=spec.scheme, qp_tol=1e-4))
+    # HPIPM's speed_abs mode at 1e-6 needs 5-6 iterations where speed needs 11 (9 at 1e-4),
+    # with the first control within 1e-3 N m of a QP solved to 1e-10 (measured mid-run on the
+    # benchmark path) and the same tracking error.
+    controller = MpcController(tr, MpcOptions(scheme=spec.scheme, qp_tol=1e-6,
+                                              qp_mode="speed_abs"))
     return Tracker(robot=robot, spec=spec, controller=controller, rail_range=(lo, hi))
 
 
