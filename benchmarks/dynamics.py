@@ -58,6 +58,13 @@ def main() -> None:
                   f"{jac.n_instructions():>9} {hess.n_instructions():>9} "
                   f"{median_time(fn, *args) * 1e6:>7.1f}us {median_time(jac, *args) * 1e6:>7.1f}us "
                   f"{median_time(hess, *args, lam, repeat=500) * 1e6:>7.1f}us")
+    from ocp.integrators import rk4_step_jacobian
+
+    for orientation in ("euler", "quaternion"):
+        robot = SphereRobot(RobotParams.paper(), orientation)
+        chain = rk4_step_jacobian(robot.f, robot.nx, robot.nu, robot.substeps)
+        print(f"{orientation:<11} Jacobian of F by the chain rule through its stages (what the "
+              f"planner and MPC compile): {chain.n_instructions()} instructions")
     times = []
     for _ in range(3):
         t0 = time.perf_counter()
