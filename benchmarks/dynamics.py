@@ -63,8 +63,8 @@ def main() -> None:
     for orientation in ("euler", "quaternion"):
         robot = SphereRobot(RobotParams.paper(), orientation)
         chain = rk4_step_jacobian(robot.f, robot.nx, robot.nu, robot.substeps)
-        print(f"{orientation:<11} Jacobian of F by the chain rule through its stages (what the "
-              f"planner and MPC compile): {chain.n_instructions()} instructions")
+        print(f"chain-rule Jacobian of F, {orientation} (what the planner and MPC compile): "
+              f"{chain.n_instructions()} instructions")
     times = []
     for _ in range(3):
         t0 = time.perf_counter()

@@ -63,6 +63,10 @@ def test_readme__dynamics_benchmark_prints_its_figures():
     # f stays small enough for optimisation with exact derivatives (issue: no 100 ms Hessians).
     assert all(int(r[2]) < 2000 for r in rows if r[1] == "f")
     assert "Figure 4 simulation" in proc.stdout
+    chain = [int(line.split(": ")[1].split()[0]) for line in proc.stdout.splitlines()
+             if line.startswith("chain-rule Jacobian")]
+    ad = [int(r[4]) for r in rows if r[1] == "F"]
+    assert len(chain) == 2 and all(c < a for c, a in zip(chain, ad))
 
 
 def test_readme__plan_and_mpc_benchmarks_print_their_tables():
