@@ -273,17 +273,9 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
 
     w = ca.MX.sym("w", nw)
     p = ca.MX.sym("p", nx + (N + 1) * nr)
-    stages = ca.reshape(w[: N * ns], ns, N)
-    xa = ca.horzcat(stages[:nxa, :], w[N * ns:])
-    X, U = xa[:nx, :], stages[nxa:, :]
-    R = ca.reshape(p[nx:], nr, N + 1)
-    if ft:
-        Tk = xa[nx, :]
-        dt = Tk[:, :N] / N
-        T_total = Tk[0, N]
-    else:
-        dt = ca.MX(pr.horizon / N)
-        T_total = ca.MX(pr.horizon)
+    xa, X, U, R, Tk, dt_row = _split(w, p, nx, nxa, ns, nr, N, ft, pr.horizon)
+    dt = dt_row if ft else ca.MX(pr.horizon / N)  # per stage with free time, else one value
+    T_total = Tk[0, N] if ft else ca.MX(pr.horizon)
 
     step = make_step(m.f, nx, nu, method.integrator, method.substeps)
     if method.compiled:
@@ -291,7 +283,7 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
         step = compile_function(step.expand(), jacobian=jac)
     # A serial map: CasADi's thread map starts threads at every call, and with the stage
     # Jacobians at about 80 us each that made the NLP Jacobian slower, not faster (measured).
-    xf, xs = step.map(N)(X[:, :N], U, ca.repmat(dt, 1, N) if not ft else dt)
+    xf, xs = step.map(N)(X[:, :N], U, dt_row)
     xs_sym, u_sym, r_sym = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("r", nr)
     h = ca.Function("h", [xs_sym, u_sym, r_sym],
                     [ca.SX(pr.path_constraint_function()(xs_sym, u_sym, r_sym))]) \
@@ -332,7 +324,7 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
         g = ca.vertcat(*g_parts)
         return g, lo_stage, hi_stage, lbg, ubg
 
-    g, lo_stage, hi_stage, lbg, ubg = assemble(xa, X, U, R, p, Tk if ft else None, xf, xs)
+    g, lo_stage, hi_stage, lbg, ubg = assemble(xa, X, U, R, p, Tk, xf, xs)
     jac_g = _assembled_jacobian(step, w, p, assemble, nw, ns, nxa, nx, nu, nr, N, ft,
                                 pr.horizon, method.substeps) if method.compiled else None
     lbg_a, ubg_a = np.concatenate(lbg), np.concatenate(ubg)
