@@ -40,6 +40,7 @@ from ocp.rolling.tracking import (
     build_tracker,
     mismatched,
     track,
+    tracking_metrics,
     tracking_residuals,
 )
 from ocp.solvers import SolverOptions
@@ -176,13 +177,7 @@ def _run_do_mpc(do_mpc, robot: SphereRobot, reference: PathReference, duration: 
     err = np.linalg.norm(X[:, [ix, iy]] - reference.position(t), axis=1)
     st = np.array(times)
     return {
-        "rms_tracking_error_m": float(np.sqrt(np.mean(err**2))),
-        "max_tracking_error_m": float(np.max(err)),
-        "step_time_median_s": float(np.median(st)),
-        "step_time_p95_s": float(np.percentile(st, 95)),
-        "step_time_p99_s": float(np.percentile(st, 99)),
-        "step_time_max_s": float(np.max(st)),
-        "solver_failures": failures,
+        **tracking_metrics(err, st, failures),
         "steps": len(st), "duration_s": float(len(st) * dt), "build_s": build_s,
         "iterations_median": float(np.median(iters)), "end_stop_impacts": plant.impacts,
     }

@@ -9,10 +9,12 @@ import matplotlib
 if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.backend_inline"):
     matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 
 from .simulation import SimulationResult  # noqa: E402
 
-__all__ = ["plot_energy", "plot_masses", "plot_path", "plot_residual", "save_simulation_figures"]
+__all__ = ["plot_energy", "plot_masses", "plot_path", "plot_rail_positions", "plot_residual",
+           "save_simulation_figures"]
 
 
 def plot_path(result: SimulationResult, ax=None, label: str | None = None):
@@ -56,21 +58,33 @@ def plot_residual(result: SimulationResult, ax=None):
     return ax
 
 
-def plot_masses(result: SimulationResult, ax=None):
-    """Distances of the four masses along their rails over time."""
-    ax = ax or plt.figure(figsize=(6, 3.5)).add_subplot()
+def plot_rail_positions(ax, t, d, *, rail_min=None, rail_max=None, band=None,
+                        title: str = "Mass positions"):
+    """Distances ``d`` (T, 4) of the masses along their rails over ``t`` [s].
+
+    The rail ends are dotted; ``band`` (lo, hi) shades a planning range.
+    """
     for i in range(4):
-        ax.plot(result.t, result.column(f"d{i + 1}"), label=f"d{i + 1}")
-    lo, hi = result.params.get("rail_min"), result.params.get("rail_max")
-    for v in (lo, hi):
+        ax.plot(t, d[:, i], lw=1.2, color=f"C{i}", label=f"d{i + 1}")
+    if band is not None:
+        ax.axhspan(band[0], band[1], color="g", alpha=0.08, label="planning range")
+    for v in (rail_min, rail_max):
         if v is not None:
             ax.axhline(v, color="k", ls=":", lw=0.8)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("distance along rail [m]")
-    ax.set_title("Mass positions")
+    ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8, ncol=4)
+    ax.legend(fontsize=7, ncol=5 if band is not None else 4)
     return ax
+
+
+def plot_masses(result: SimulationResult, ax=None):
+    """Distances of the four masses along their rails over time."""
+    ax = ax or plt.figure(figsize=(6, 3.5)).add_subplot()
+    d = np.column_stack([result.column(f"d{i + 1}") for i in range(4)])
+    return plot_rail_positions(ax, result.t, d, rail_min=result.params.get("rail_min"),
+                               rail_max=result.params.get("rail_max"))
 
 
 def save_simulation_figures(result: SimulationResult, out: str | Path,

@@ -18,6 +18,7 @@ import numpy as np
 from matplotlib.patches import Circle
 
 from sphererobot import SphereRobot
+from sphererobot.plotting import plot_rail_positions
 
 from .planning import Plan
 
@@ -119,21 +120,11 @@ def plot_plan_torques(plan: Plan, ax=None):
 def plot_plan_masses(plan: Plan, ax=None):
     """Distances of the masses along their rails, with the planning range and the rail ends."""
     ax = ax or plt.figure(figsize=(6, 3.5)).add_subplot()
-    r = plan.result
-    p = plan.robot_params
-    for i in range(4):
-        ax.plot(r.t, r.x[:, r.state_names.index(f"d{i + 1}")], color=_MASS_COLOURS[i],
-                label=f"d{i + 1}")
-    lo, hi = plan.task.rail_range or (p.rail_min, p.rail_max)
-    ax.axhspan(lo, hi, color="g", alpha=0.08, label="planning range")
-    for v in (p.rail_min, p.rail_max):
-        ax.axhline(v, color="k", ls=":", lw=0.8)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("distance along rail [m]")
-    ax.set_title("Mass positions (dotted: rail ends)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, ncol=5)
-    return ax
+    r, p = plan.result, plan.robot_params
+    d = r.x[:, [r.state_names.index(f"d{i + 1}") for i in range(4)]]
+    return plot_rail_positions(ax, r.t, d, rail_min=p.rail_min, rail_max=p.rail_max,
+                               band=plan.task.rail_range or (p.rail_min, p.rail_max),
+                               title="Mass positions (dotted: rail ends)")
 
 
 def plot_plan_velocity(plan: Plan, ax=None, *, robot: SphereRobot | None = None):

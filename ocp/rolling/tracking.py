@@ -30,7 +30,7 @@ from .planning import rest_state
 from .references import PathReference
 
 __all__ = ["SlackedRobot", "Tracker", "TrackingResult", "TrackingSpec", "build_tracker",
-           "mismatched", "track", "tracking_residuals"]
+           "mismatched", "track", "tracking_metrics", "tracking_residuals"]
 
 log = logging.getLogger(__name__)
 
@@ -236,16 +236,8 @@ class TrackingResult:
 
     def metrics(self) -> dict:
         """The figures of the run."""
-        e = self.tracking_error
-        st = self.step_time if self.step_time.size else np.zeros(1)
         return {
-            "rms_tracking_error_m": float(np.sqrt(np.mean(e**2))),
-            "max_tracking_error_m": float(np.max(e)),
-            "step_time_median_s": float(np.median(st)),
-            "step_time_p95_s": float(np.percentile(st, 95)),
-            "step_time_p99_s": float(np.percentile(st, 99)),
-            "step_time_max_s": float(np.max(st)),
-            "solver_failures": int(np.sum(~self.success)),
+            **tracking_metrics(self.tracking_error, self.step_time, int(np.sum(~self.success))),
             "steps": int(self.tau.shape[0]),
             "end_stop_impacts": int(self.impacts),
             "stopped_early": bool(self.stopped_early),
@@ -280,6 +272,20 @@ class TrackingResult:
         else:
             raise ValueError(f"cannot save to {path.name!r}: suffix must be .json or .npz")
         return path
+
+
+def tracking_metrics(error: np.ndarray, step_time: np.ndarray, failures: int) -> dict:
+    """RMS and largest tracking error [m], controller time percentiles [s], failures."""
+    st = step_time if np.size(step_time) else np.zeros(1)
+    return {
+        "rms_tracking_error_m": float(np.sqrt(np.mean(error**2))),
+        "max_tracking_error_m": float(np.max(error)),
+        "step_time_median_s": float(np.median(st)),
+        "step_time_p95_s": float(np.percentile(st, 95)),
+        "step_time_p99_s": float(np.percentile(st, 99)),
+        "step_time_max_s": float(np.max(st)),
+        "solver_failures": int(failures),
+    }
 
 
 def track(tracker: Tracker, reference: PathReference, *, duration: float,

@@ -10,6 +10,8 @@ if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.b
     matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from sphererobot.plotting import plot_rail_positions  # noqa: E402
+
 from .tracking import TrackingResult  # noqa: E402
 
 __all__ = ["save_tracking_figures"]
@@ -52,16 +54,9 @@ def _torques(ax, r: TrackingResult) -> None:
 
 
 def _masses(ax, r: TrackingResult) -> None:
-    for i in range(4):
-        ax.plot(r.t, r.x[:, r.state_names.index(f"d{i + 1}")], lw=1, label=f"d{i + 1}")
-    for v in (r.plant_params.get("rail_min"), r.plant_params.get("rail_max")):
-        if v is not None:
-            ax.axhline(v, color="k", ls=":", lw=0.8)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("distance along rail [m]")
-    ax.set_title("Mass positions (plant)")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, ncol=4)
+    d = r.x[:, [r.state_names.index(f"d{i + 1}") for i in range(4)]]
+    plot_rail_positions(ax, r.t, d, rail_min=r.plant_params.get("rail_min"),
+                        rail_max=r.plant_params.get("rail_max"), title="Mass positions (plant)")
 
 
 def _timing(ax, r: TrackingResult) -> None:
