@@ -3,7 +3,7 @@
 Run: ``python benchmarks/mpc.py [--duration 10] [--do-mpc-duration 10] [--no-do-mpc]``.
 
 The reference scenario: paper preset, 20 Hz, horizon N = 20 at 0.05 s, RK4 with 2 sub-steps,
-0.01 <= d_i <= 0.9 m (soft in our controller, a slack with a heavy cost), |tau_i| <= 5 N m; the
+0.01 <= d_i <= 0.9 m (soft in our controller: a heavy cost on the violation), |tau_i| <= 5 N m; the
 reference is ``benchmark_path()`` (along +x with the speed ramping 0 -> 0.4 m/s in 1 s,
 straight for 1.2 m, then a circle of radius 0.6 m), 10 s; the plant is cvodes at 1e-10 with
 end stops. Rows: the real-time iteration nominal; the real-time iteration against a plant

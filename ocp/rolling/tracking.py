@@ -2,9 +2,13 @@
 
 The predictor is the nominal quaternion model (RK4, compiled); the plant is a cvodes
 simulation with its own parameters, end stops on the rails, measurement noise and pushes
-(:class:`sphererobot.plant.Plant`). The rail range is a soft constraint in the controller
-(a slack control with a heavy quadratic cost), so a disturbed state never makes a step
-infeasible; the torque limits are hard.
+(:class:`sphererobot.plant.Plant`). The rail range is a soft constraint in the controller, so
+a disturbed state never makes a step infeasible; the torque limits are hard. Its slack is
+eliminated in closed form: ``min w s^2`` subject to ``d - s <= hi, s >= 0`` is solved by
+``s = max(0, d - hi)``, so the cost carries ``w max(0, d - hi)^2`` (and the same below ``lo``)
+and the QP keeps only the torque bounds. An explicit slack control with its 8 rows per stage
+made each real-time iteration 25 % slower (2.07 against 1.6 ms, same run) for the same
+tracking.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from ..transcription import MultipleShooting, transcribe
 from .planning import rest_state
 from .references import PathReference
 
-__all__ = ["SlackedRobot", "Tracker", "TrackingResult", "TrackingSpec", "build_tracker",
+__all__ = ["Tracker", "TrackingResult", "TrackingSpec", "build_tracker",
            "mismatched", "track", "tracking_metrics", "tracking_residuals"]
 
 log = logging.getLogger(__name__)
@@ -55,8 +59,10 @@ class TrackingSpec:
         ``|tau_i|`` bound [N m]; default the robot's.
     position_weight, terminal_weight : float
         Weights of the position error along the horizon and at its end [1/m].
-    torque_weight, velocity_weight, slack_weight : float
-        Regularisers on the torques, the velocities, and the rail slack.
+    torque_weight, velocity_weight : float
+        Regularisers on the torques and the velocities.
+    slack_weight : float
+        Weight ``w`` of the squared violation of the soft rail range [1/m^2].
     """
 
     intervals: int = 20
@@ -86,19 +92,6 @@ class TrackingSpec:
                 raise ValueError(f"{name}={v!r} must be a finite number >= 0")
         if self.scheme not in ("rti", "full"):
             raise ValueError(f"scheme={self.scheme!r} is not allowed; choose 'rti' or 'full'")
-
-
-class SlackedRobot:
-    """The robot with a fifth control, a slack that softens the rail range."""
-
-    def __init__(self, robot: SphereRobot):
-        self.robot = robot
-        self.nx, self.nu = robot.nx, robot.nu + 1
-        self.state_names = robot.state_names
-        self.control_names = (*robot.control_names, "rail_slack")
-        x = ca.SX.sym("x", robot.nx)
-        u = ca.SX.sym("u", self.nu)
-        self.f = ca.Function("f", [x, u], [robot.f(x, u[:4])], ["x", "u"], ["xdot"])
 
 
 def mismatched(params: RobotParams, fraction: float) -> RobotParams:
@@ -182,22 +175,18 @@ def build_tracker(robot: SphereRobot, spec: TrackingSpec | None = None) -> Track
         raise ValueError(f"rail_range ({lo}, {hi}) must lie in the rails "
                          f"[{p.rail_min}, {p.rail_max}] m")
     tl = spec.torque_limit if spec.torque_limit is not None else p.torque_limit
-    model = SlackedRobot(robot)
     rails = robot.rail_indices
     stage, terminal = tracking_residuals(robot, spec)
+    sw = math.sqrt(spec.slack_weight)
 
     def residual(x, u, r):
-        return ca.vertcat(stage(x, u[:4], r), math.sqrt(spec.slack_weight) * u[4])
-
-    def soft_rails(x, u):
         d = ca.vertcat(*[x[i] for i in rails])
-        return ca.vertcat(d + u[4], d - u[4])
+        return ca.vertcat(stage(x, u, r), sw * (ca.fmax(d - hi, 0) + ca.fmax(lo - d, 0)))
 
     problem = Problem(
-        model=model, horizon=spec.intervals * spec.dt, intervals=spec.intervals,
-        lbu=[-tl] * 4 + [0.0], ubu=[tl] * 4 + [np.inf], stage_residual=residual,
-        terminal_residual=terminal, path_constraints=soft_rails,
-        lbg=[lo] * 4 + [-np.inf] * 4, ubg=[np.inf] * 4 + [hi] * 4, n_ref=4)
+        model=robot, horizon=spec.intervals * spec.dt, intervals=spec.intervals,
+        lbu=[-tl] * 4, ubu=[tl] * 4, stage_residual=residual, terminal_residual=terminal,
+        n_ref=4)
     tr = transcribe(problem, MultipleShooting(substeps=spec.substeps, compiled=True,
                                               bound_substeps=False))
     # HPIPM's speed_abs mode at 1e-6 needs 5-6 iterations where speed needs 11 (9 at 1e-4),
@@ -338,13 +327,13 @@ def track(tracker: Tracker, reference: PathReference, *, duration: float,
         force = (0.0, 0.0)
         if push is not None and push[0] <= t < push[0] + push_duration:
             force = (push[1], push[2])
-        return plant.step(x, u[:4], dt, force)
+        return plant.step(x, u, dt, force)
 
     tracker.controller.reset()
     tracker.warm_up(x0, reference)
     bar = Progress(steps, f"MPC {reference.name}", enabled=progress)
     loop = run_loop(x0=x0, steps=steps, dt=spec.dt, control=control, plant=plant_step,
-                    measure=measure, saturate=lambda u: np.clip(u, -tl, tl)[:4],
+                    measure=measure, saturate=lambda u: np.clip(u, -tl, tl),
                     progress=bar)
     ix, iy = robot.index("x"), robot.index("y")
     return TrackingResult(
