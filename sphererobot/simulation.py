@@ -14,7 +14,6 @@ import casadi as ca
 import numpy as np
 
 from .model import SphereRobot
-from .params import RobotParams
 
 __all__ = ["SimulationResult", "Simulator", "simulate"]
 
@@ -337,7 +336,3 @@ def _map(fn: ca.Function, X: np.ndarray) -> np.ndarray:
     """Evaluate a Function of the state at every row of ``X``."""
     return np.asarray(fn.map(X.shape[0])(X.T), dtype=float).T
 
-
-def params_from(result: SimulationResult) -> RobotParams:
-    """The parameters a result was made with."""
-    return RobotParams(**result.params)
