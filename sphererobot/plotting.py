@@ -1,4 +1,10 @@
-"""Figures of simulations (headless: the Agg backend unless one is chosen)."""
+"""Figures of simulations, and the drawing conventions the other figures share (headless:
+the Agg backend unless one is chosen).
+
+Masses and motors keep one look everywhere: colour ``C0..C3`` and a line style of their own
+(:func:`mass_style`), so that two curves that lie on each other (``d3`` and ``d4`` of a
+symmetric roll) can still be told apart.
+"""
 
 from __future__ import annotations
 
@@ -13,8 +19,42 @@ import numpy as np  # noqa: E402
 
 from .simulation import SimulationResult  # noqa: E402
 
-__all__ = ["plot_energy", "plot_masses", "plot_path", "plot_rail_positions", "plot_residual",
+__all__ = ["energy_balance", "mark_events", "mass_style", "outside_legend", "plot_energy",
+           "plot_masses", "plot_path", "plot_rail_positions", "plot_residual",
            "save_simulation_figures"]
+
+_COLOURS = ("C0", "C1", "C2", "C3")
+_STYLES = ("-", "--", "-.", ":")
+_MARKERS = ("o", "s", "^", "v")
+
+
+def mass_style(i: int, *, markers: int = 0, n: int | None = None) -> dict:
+    """Line properties of mass (or motor) ``i`` (0-based): colour, line style, marker.
+
+    ``markers`` > 0 puts that many markers along a curve of ``n`` samples, staggered per mass
+    so that the markers of coinciding curves do not hide each other either.
+    """
+    style = {"color": _COLOURS[i % 4], "ls": _STYLES[i % 4]}
+    if markers > 0 and n:
+        step = max(1, n // markers)
+        style.update(marker=_MARKERS[i % 4], ms=4, markevery=(min(i * step // 4, n - 1), step))
+    return style
+
+
+def outside_legend(ax, **kwargs):
+    """A legend to the right of the axes, off the data."""
+    return ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
+                     fontsize=7, **kwargs)
+
+
+def mark_events(ax, *, pushes=(), impacts=(), label: bool = True) -> None:
+    """Shade push intervals ``(t0, t1)`` [s] and draw end-stop impact times [s] on a time axis."""
+    for j, (t0, t1) in enumerate(pushes):
+        ax.axvspan(t0, t1, color="tab:purple", alpha=0.2, lw=0,
+                   label="push" if label and j == 0 else None)
+    for j, ti in enumerate(impacts):
+        ax.axvline(ti, color="tab:red", ls=(0, (1, 1)), lw=1.0,
+                   label="end-stop impact" if label and j == 0 else None)
 
 
 def plot_path(result: SimulationResult, ax=None, label: str | None = None):
@@ -29,17 +69,51 @@ def plot_path(result: SimulationResult, ax=None, label: str | None = None):
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_title("Path of the centre")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
+    ax.legend(loc="best", fontsize=8, framealpha=0.85)
     return ax
 
 
+def energy_balance(result: SimulationResult) -> dict:
+    """Where the energy of a run went [J].
+
+    Returns ``work`` (the motors' work ``int sum tau_i d_i_dot / r dt`` up to each sample,
+    (T,)), ``dissipated`` (``work - (E - E(0))``, (T,)) and ``conservative``: whether no
+    energy should be lost, that is no damping in the parameters and no motor work (masses
+    held or torques zero), so that any change of ``E`` is integration error.
+    """
+    p = result.params
+    dd = np.column_stack([result.column(f"d{i + 1}_dot") for i in range(4)])
+    power = np.einsum("ki,ki->k", np.asarray(result.tau, dtype=float), dd) / p.get(
+        "pulley_radius", 1.0)
+    dt = np.diff(result.t)
+    work = np.concatenate([[0.0], np.cumsum(0.5 * (power[1:] + power[:-1]) * dt)])
+    dissipated = work - (result.energy - result.energy[0])
+    damped = p.get("motor_damping", 0.0) > 0 or p.get("rolling_damping", 0.0) > 0
+    scale = max(abs(float(result.energy[0])), 1e-12)
+    does_work = float(np.abs(work).max()) > 1e-6 * scale
+    return {"work": work, "dissipated": dissipated, "conservative": not (damped or does_work)}
+
+
 def plot_energy(result: SimulationResult, ax=None):
-    """Total energy ``K + U`` over time (Figure 4b)."""
+    """Total energy ``K + U`` over time (Figure 4b).
+
+    Without damping and motor work the title gives the relative drift (integration error);
+    otherwise the energy the damping took (``dissipated``), with ``E(0)`` plus the motors' work
+    dashed where the motors work.
+    """
     ax = ax or plt.figure(figsize=(6, 3.5)).add_subplot()
-    ax.plot(result.t, result.energy)
+    bal = energy_balance(result)
+    ax.plot(result.t, result.energy, label="K + U")
+    if bal["conservative"]:
+        ax.set_title(f"Total energy (relative drift {result.energy_drift:.2e})")
+    else:
+        if np.abs(bal["work"]).max() > 0:
+            ax.plot(result.t, result.energy[0] + bal["work"], "k--", lw=1,
+                    label="E(0) + motor work")
+            ax.legend(loc="best", fontsize=7, framealpha=0.85)
+        ax.set_title(f"Total energy (dissipated energy {bal['dissipated'][-1]:.3g} J)")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("energy K + U [J]")
-    ax.set_title(f"Total energy (relative drift {result.energy_drift:.2e})")
     ax.ticklabel_format(axis="y", useOffset=False)
     ax.grid(True, alpha=0.3)
     return ax
@@ -48,34 +122,48 @@ def plot_energy(result: SimulationResult, ax=None):
 def plot_residual(result: SimulationResult, ax=None):
     """The rolling constraints of eqs. (24)-(25) over time (Figure 4c)."""
     ax = ax or plt.figure(figsize=(6, 3.5)).add_subplot()
-    ax.plot(result.t, result.rolling_residual[:, 0], label="eq. (24): xdot - R w_y")
-    ax.plot(result.t, result.rolling_residual[:, 1], label="eq. (25): ydot + R w_x")
+    ax.plot(result.t, result.rolling_residual[:, 0], "-", label="eq. (24): xdot - R w_y")
+    ax.plot(result.t, result.rolling_residual[:, 1], "--", label="eq. (25): ydot + R w_x")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("residual [m/s]")
     ax.set_title(f"Rolling constraints (max |residual| {result.max_rolling_residual:.1e})")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(loc="best", fontsize=8, framealpha=0.85)
     return ax
 
 
 def plot_rail_positions(ax, t, d, *, rail_min=None, rail_max=None, band=None,
-                        title: str = "Mass positions"):
+                        title: str = "Mass positions", legend: str = "outside"):
     """Distances ``d`` (T, 4) of the masses along their rails over ``t`` [s].
 
-    The rail ends are dotted; ``band`` (lo, hi) shades a planning range.
+    The rail ends are grey lines. ``band`` (lo, hi) is a planning range: the margins between it
+    and the rail ends, where the planner may not put a mass, are hatched (nothing is drawn when
+    the range is the whole rail; label "forbidden"). ``legend``: ``"outside"`` (right of the axes), ``"best"`` or
+    ``"none"``.
     """
+    d = np.asarray(d, dtype=float)
     for i in range(4):
-        ax.plot(t, d[:, i], lw=1.2, color=f"C{i}", label=f"d{i + 1}")
-    if band is not None:
-        ax.axhspan(band[0], band[1], color="g", alpha=0.08, label="planning range")
+        ax.plot(t, d[:, i], lw=1.3, label=f"d{i + 1}", **mass_style(i, markers=8, n=len(t)))
     for v in (rail_min, rail_max):
         if v is not None:
-            ax.axhline(v, color="k", ls=":", lw=0.8)
+            ax.axhline(v, color="0.4", lw=0.9)
+    if band is not None:
+        lo, hi = float(band[0]), float(band[1])
+        margins = [(rail_min, lo), (hi, rail_max)]
+        first = True
+        for a, b in margins:
+            if a is not None and b is not None and b - a > 1e-9:
+                ax.axhspan(a, b, facecolor="none", edgecolor="0.55", hatch="///", lw=0,
+                           label="forbidden" if first else None)
+                first = False
     ax.set_xlabel("t [s]")
     ax.set_ylabel("distance along rail [m]")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, ncol=5 if band is not None else 4)
+    if legend == "outside":
+        outside_legend(ax)
+    elif legend == "best":
+        ax.legend(loc="best", fontsize=7, framealpha=0.85, ncol=2)
     return ax
 
 
@@ -84,7 +172,8 @@ def plot_masses(result: SimulationResult, ax=None):
     ax = ax or plt.figure(figsize=(6, 3.5)).add_subplot()
     d = np.column_stack([result.column(f"d{i + 1}") for i in range(4)])
     return plot_rail_positions(ax, result.t, d, rail_min=result.params.get("rail_min"),
-                               rail_max=result.params.get("rail_max"))
+                               rail_max=result.params.get("rail_max"),
+                               title="Mass positions (grey: rail ends)")
 
 
 def save_simulation_figures(result: SimulationResult, out: str | Path,
@@ -102,4 +191,3 @@ def save_simulation_figures(result: SimulationResult, out: str | Path,
         plt.close(ax.figure)
         written.append(path)
     return written
-

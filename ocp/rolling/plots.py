@@ -1,8 +1,10 @@
 """Figures of planned rolls (headless: the Agg backend unless one is chosen).
 
-One figure, four panels: the path in the floor plane with the robot drawn at a few instants
-(the shell seen from above, its centre, the four masses projected on the floor), the torques
-with their limit, the mass positions with the planning range, and the centre's velocity.
+One figure, four panels: the path in the floor plane with the robot drawn small at a few
+instants (the shell seen from above and the four masses projected on the floor), the torques
+with their limit, the mass positions with the margins outside the planning range, and the
+centre's velocity. Every function returns what it drew on (an Axes, or the Figure of
+:func:`plan_figure`), so that a notebook shows it inline.
 """
 
 from __future__ import annotations
@@ -18,14 +20,14 @@ import numpy as np
 from matplotlib.patches import Circle
 
 from sphererobot import SphereRobot
-from sphererobot.plotting import plot_rail_positions
+from sphererobot.plotting import mass_style, outside_legend, plot_rail_positions
 
 from .planning import Plan
 
 __all__ = ["centre_velocity", "plan_figure", "plot_plan_masses", "plot_plan_path",
            "plot_plan_torques", "plot_plan_velocity", "save_plan_figure"]
 
-_MASS_COLOURS = ("C0", "C1", "C2", "C3")
+_MARKERS = ("o", "s", "^", "v")
 
 
 def _robot(plan: Plan, robot: SphereRobot | None) -> SphereRobot:
@@ -53,44 +55,72 @@ def centre_velocity(plan: Plan, robot: SphereRobot | None = None) -> np.ndarray:
     return np.gradient(pos, r.t, axis=0)
 
 
+def _glyph_radius(span: float, radius: float) -> float:
+    """Radius [m] at which the robot is drawn on a path ``span`` wide: small beside the path."""
+    return min(radius, 0.045 * max(span, 1e-3))
+
+
 def plot_plan_path(plan: Plan, ax=None, *, robot: SphereRobot | None = None,
                    instants: int = 5):
-    """The centre's path, with the robot drawn from above at ``instants`` node times."""
+    """The centre's path, with the robot drawn small from above at ``instants`` node times.
+
+    The robot is drawn to a reduced scale (the shell's outline, the spokes to the four masses
+    projected on the floor), so that it marks where it is and how its masses sit without
+    covering the path; the scale is in the title. Times are written beside the path, away from
+    it, and only where they do not crowd each other.
+    """
     ax = ax or plt.figure(figsize=(6, 5)).add_subplot()
     robot = _robot(plan, robot)
     r = plan.result
     ix, iy = r.state_names.index("x"), r.state_names.index("y")
     pos = r.x[:, [ix, iy]]
     R = plan.robot_params.radius
+    pts = np.vstack([pos, np.atleast_2d(plan.task.end_point),
+                     *(np.atleast_2d(plan.task.waypoints) if plan.task.waypoints else [])])
+    span = float(np.ptp(pts, axis=0).max())
+    rg = _glyph_radius(span, R)
+    scale = rg / R
     nodes = np.unique(np.linspace(0, len(r.t) - 1, max(instants, 2)).round().astype(int))
+    ax.plot(pos[:, 0], pos[:, 1], "k-", lw=1.5, label="centre", zorder=2)
+    last_label = None
     for j, k in enumerate(nodes):
-        alpha = 0.25 + 0.6 * j / max(len(nodes) - 1, 1)
         c = pos[k]
-        ax.add_patch(Circle(c, R, fill=False, color="0.4", lw=1.0, alpha=alpha))
-        masses = np.asarray(robot.mass_positions(r.x[k]))  # 3 x 4, world [m]
+        ax.add_patch(Circle(c, rg, fill=False, color="0.35", lw=0.9, zorder=3))
+        masses = np.asarray(robot.mass_positions(r.x[k]))[:2]  # world (x, y) [m]
+        tips = c[:, None] + scale * (masses - c[:, None])
         for i in range(4):
-            ax.plot([c[0], masses[0, i]], [c[1], masses[1, i]], color=_MASS_COLOURS[i],
-                    lw=0.8, alpha=alpha)
-            ax.plot(masses[0, i], masses[1, i], "o", color=_MASS_COLOURS[i], ms=4,
-                    alpha=alpha, label=f"mass {i + 1}" if j == 0 else None)
-        ax.plot(*c, "k+", ms=6, alpha=alpha)
-        ax.annotate(f"{r.t[k]:.2g} s", c, textcoords="offset points", xytext=(3, 3),
-                    fontsize=7, alpha=alpha)
-    ax.plot(pos[:, 0], pos[:, 1], "k-", lw=1.5, label="centre")
-    ax.plot(*pos[0], "go", ms=6, label="start")
-    ax.plot(*plan.task.end_point, "r*", ms=11, label="target")
+            st = mass_style(i)
+            ax.plot([c[0], tips[0, i]], [c[1], tips[1, i]], color=st["color"], lw=0.9, zorder=3)
+            ax.plot(*tips[:, i], marker=_MARKERS[i], color=st["color"], ms=4, ls="none",
+                    zorder=4, label=f"mass {i + 1}" if j == 0 else None)
+        if last_label is not None and np.linalg.norm(c - last_label) < 0.15 * span:
+            continue
+        last_label = c
+        tangent = pos[min(k + 1, len(pos) - 1)] - pos[max(k - 1, 0)]
+        normal = np.array([-tangent[1], tangent[0]])
+        normal = normal / np.linalg.norm(normal) if np.linalg.norm(normal) > 0 else np.array(
+            [0.0, 1.0])
+        ax.annotate(f"{r.t[k]:.3g} s", c, textcoords="offset points", xytext=18 * normal,
+                    ha="center", va="center", fontsize=7, zorder=5,
+                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none",
+                          "alpha": 0.8})
+    ax.plot(*pos[0], "go", ms=6, label="start", zorder=5)
+    ax.plot(*plan.task.end_point, "r*", ms=11, label="target", zorder=5)
     if plan.task.waypoints:
         w = np.asarray(plan.task.waypoints)
-        ax.plot(w[:, 0], w[:, 1], "mx", ms=8, mew=2, label="waypoints")
+        ax.plot(w[:, 0], w[:, 1], "mx", ms=8, mew=2, label="waypoints", zorder=5)
     end = plan.verify.get("end_m") if plan.verify else None
     if end is not None:
-        ax.plot(*end, "bs", ms=5, mfc="none", label="replayed end")
+        ax.plot(*end, "bs", ms=7, mfc="none", label="replayed end", zorder=5)
+    ax.margins(0.08)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title("Path of the centre (robot seen from above)")
+    ax.set_title(f"Path of the centre (robot from above, drawn at 1:{1 / scale:.3g})"
+                 if scale < 1 else "Path of the centre (robot from above)")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize=7)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=5, fontsize=7,
+              frameon=False)
     return ax
 
 
@@ -105,15 +135,15 @@ def plot_plan_torques(plan: Plan, ax=None):
     r = plan.result
     u = np.vstack([r.u, r.u[-1:]]) if len(r.u) else np.zeros((len(r.t), 4))
     for i in range(u.shape[1]):
-        ax.step(r.t, u[:, i], where="post", color=_MASS_COLOURS[i], label=f"tau{i + 1}")
+        ax.step(r.t, u[:, i], where="post", lw=1.3, label=f"tau{i + 1}", **mass_style(i))
     tl = _torque_limit(plan)
-    for v in (tl, -tl):
-        ax.axhline(v, color="k", ls="--", lw=0.8)
+    for j, v in enumerate((tl, -tl)):
+        ax.axhline(v, color="0.4", lw=0.9, label="limit" if j == 0 else None)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("motor torque [N m]")
     ax.set_title(f"Torques (|tau| <= {tl:g} N m)")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, ncol=4)
+    outside_legend(ax)
     return ax
 
 
@@ -123,8 +153,8 @@ def plot_plan_masses(plan: Plan, ax=None):
     r, p = plan.result, plan.robot_params
     d = r.x[:, [r.state_names.index(f"d{i + 1}") for i in range(4)]]
     return plot_rail_positions(ax, r.t, d, rail_min=p.rail_min, rail_max=p.rail_max,
-                               band=plan.task.rail_range or (p.rail_min, p.rail_max),
-                               title="Mass positions (dotted: rail ends)")
+                               band=plan.task.rail_range,
+                               title="Mass positions (grey: rail ends)")
 
 
 def plot_plan_velocity(plan: Plan, ax=None, *, robot: SphereRobot | None = None):
@@ -132,14 +162,14 @@ def plot_plan_velocity(plan: Plan, ax=None, *, robot: SphereRobot | None = None)
     ax = ax or plt.figure(figsize=(6, 3.5)).add_subplot()
     r = plan.result
     v = centre_velocity(plan, robot)
-    ax.plot(r.t, v[:, 0], label="xdot")
-    ax.plot(r.t, v[:, 1], label="ydot")
-    ax.plot(r.t, np.linalg.norm(v, axis=1), "k--", label="speed")
+    ax.plot(r.t, v[:, 0], "-", label="xdot")
+    ax.plot(r.t, v[:, 1], "--", label="ydot")
+    ax.plot(r.t, np.linalg.norm(v, axis=1), "k:", lw=1.5, label="speed")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("centre velocity [m/s]")
     ax.set_title("Velocity of the centre (rolling, eqs. (24)-(25))")
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=7, ncol=3)
+    outside_legend(ax)
     return ax
 
 
