@@ -3,23 +3,63 @@
 Interpreted SX is about ten times slower than compiled C on the stage derivatives that
 dominate each solver iteration (PERFORMANCE.md item 2), while compiling takes seconds. So the
 code generated for a Function and its Jacobian is compiled once with the system's C compiler
-and cached under a key of the generated source: a second run with the same model starts at
-once. Without a compiler the interpreted Function is used and a warning is logged.
+and cached: a second run with the same model starts at once.
+
+The cache is shared by every process of the user, so it is built to survive them:
+
+- Key. A library is named ``<name>_<key>.so`` where the key hashes the generated C source, the
+  compiler's resolved path and version (first line of ``cc --version``), the flags, the
+  machine (``platform.machine()``) and the CasADi version; any change gives a new library.
+- Builds. The C file is written to a private temporary folder and the library is compiled to
+  a uniquely named temporary file, then renamed into place; a per-key lock
+  (``<name>_<key>.lock``, ``fcntl.flock``) lets one process compile while the others wait and
+  load its result. Temporary files left by killed builds (owner gone, or older than an hour)
+  are deleted when a build runs.
+- Verification. A SHA-256 of each library is written after it (``<name>_<key>.so.sha256``,
+  ``sha256sum -c`` format). A library is loaded only if its checksum matches; a missing or
+  wrong checksum, or a library that fails to load, is reported in one warning ("damaged") and
+  rebuilt.
+- Unwritable cache. A private temporary cache (one per process, deleted at exit) is used
+  instead, with one warning naming the folder and the reason.
+- Failure. When compiling fails the function runs interpreted, with one warning that includes
+  the compiler's first error lines. The failure is recorded (``<name>_<key>.failed``) so later
+  runs do not retry it; a new compiler, new flags or new source is a new key and is tried.
+
+Environment: ``SPHEREROBOT_CACHE`` or ``OCP_CACHE`` sets the folder (default
+``~/.cache/<app>``, see :func:`set_cache_app`); ``SPHEREROBOT_RETRY_COMPILE=1`` retries a
+recorded failure; ``SPHEREROBOT_REQUIRE_COMPILED=1`` makes every fallback a
+:class:`CompileError` (like ``require=True``). Each ``SPHEREROBOT_`` variable may also be
+spelt ``OCP_``. ``CC`` selects the compiler (else gcc, cc, clang).
 """
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 import hashlib
 import logging
 import os
+import platform
+import secrets
+import shlex
 import shutil
 import subprocess
 import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["cache_dir", "compile_function"]
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: atomic renames still keep the cache sound
+    fcntl = None
+
+__all__ = ["CompileError", "DEFAULT_FLAGS", "cache_dir", "compile_function", "compile_stats",
+           "reset_compile_stats", "set_cache_app"]
 
 log = logging.getLogger(__name__)
 
@@ -27,23 +67,98 @@ log = logging.getLogger(__name__)
 #: 11x faster than the SX virtual machine; -O3 ran 15 % faster but took 140 s to compile.
 DEFAULT_FLAGS = ("-O1",)
 
+#: Age (s) after which a temporary file of a build counts as abandoned even if its pid lives
+#: (the pid may have been reused, or belong to another host sharing the cache).
+STALE_AFTER = 3600.0
+
+_STAT_NAMES = ("compiled", "loaded", "fallback", "rebuilt")
+_HOST = platform.node().replace("~", "-") or "host"
+
+_mutex = threading.Lock()
+_stats = dict.fromkeys(_STAT_NAMES, 0)
+_warned: set[str] = set()  # warnings already shown in this process (one line per cause)
+_compilers: dict[tuple[str, ...], _Compiler] = {}
+_private: dict[str, Path] = {}  # the per-process replacement for an unwritable cache
+_app = "ocp"
+
+
+class CompileError(RuntimeError):
+    """Compiling failed where it was required (``require=True`` or
+    ``SPHEREROBOT_REQUIRE_COMPILED=1``)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Compiler:
+    command: tuple[str, ...]  # argv prefix, e.g. ("ccache", "gcc")
+    path: str  # resolved executable
+    version: str  # first line of --version
+
+
+@dataclass(frozen=True, kw_only=True)
+class _Entry:
+    """The files of one cache key."""
+
+    folder: Path
+    stem: str  # <name>_<key>
+
+    @property
+    def lib(self) -> Path:
+        return self.folder / f"{self.stem}.so"
+
+    @property
+    def manifest(self) -> Path:
+        return self.folder / f"{self.stem}.so.sha256"
+
+    @property
+    def failed(self) -> Path:
+        return self.folder / f"{self.stem}.failed"
+
+    @property
+    def lock(self) -> Path:
+        return self.folder / f"{self.stem}.lock"
+
+
+def set_cache_app(name: str) -> None:
+    """Name the default cache folder ``~/.cache/<name>`` (an application calls this once).
+
+    Parameters
+    ----------
+    name : str
+        A plain folder name, e.g. ``"sphererobot"``; the core's default is ``"ocp"``.
+    """
+    global _app
+    if not isinstance(name, str) or not name or name in (".", "..") or "/" in name \
+            or os.sep in name:
+        raise ValueError(f"cache app name {name!r} must be a plain non-empty folder name")
+    _app = name
+
 
 def cache_dir() -> Path:
-    """Folder of the compiled libraries: ``$SPHEREROBOT_CACHE`` or ``~/.cache/sphererobot``."""
-    env = os.environ.get("SPHEREROBOT_CACHE")
-    base = Path(env) if env else Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
-    return base if env else base / "sphererobot"
+    """Folder of the compiled libraries: ``$SPHEREROBOT_CACHE``, ``$OCP_CACHE`` or
+    ``$XDG_CACHE_HOME/<app>`` (default ``~/.cache/ocp``, see :func:`set_cache_app`)."""
+    env = os.environ.get("SPHEREROBOT_CACHE") or os.environ.get("OCP_CACHE")
+    if env:
+        return Path(env).expanduser()
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / _app
 
 
-def _compiler() -> str | None:
-    for cc in (os.environ.get("CC"), "gcc", "cc", "clang"):
-        if cc and shutil.which(cc):
-            return cc
-    return None
+def compile_stats() -> dict[str, int]:
+    """Counts in this process: ``compiled`` (built, including rebuilds), ``loaded`` (from the
+    cache), ``fallback`` (returned interpreted) and ``rebuilt`` (damaged libraries replaced)."""
+    with _mutex:
+        return dict(_stats)
+
+
+def reset_compile_stats() -> None:
+    """Zero :func:`compile_stats` and forget which one-time warnings were shown."""
+    with _mutex:
+        _stats.update(dict.fromkeys(_STAT_NAMES, 0))
+        _warned.clear()
 
 
 def compile_function(fn: ca.Function, *, jacobian: bool | ca.Function = True,
-                     flags: tuple[str, ...] = DEFAULT_FLAGS) -> ca.Function:
+                     flags: tuple[str, ...] = DEFAULT_FLAGS,
+                     require: bool = False) -> ca.Function:
     """A compiled copy of ``fn`` (and of its Jacobian, which CasADi then uses for AD).
 
     Parameters
@@ -55,44 +170,325 @@ def compile_function(fn: ca.Function, *, jacobian: bool | ca.Function = True,
         into the same library, so derivatives of calls to the compiled Function are compiled
         too.
     flags : tuple of str
-        C compiler flags.
+        C compiler flags; part of the cache key.
+    require : bool
+        Raise :class:`CompileError` instead of falling back to the interpreted ``fn`` (also
+        set by ``SPHEREROBOT_REQUIRE_COMPILED=1``).
 
     Returns
     -------
     casadi.Function
-        ``casadi.external`` of the cached library, with ``fn``'s name, inputs and outputs; or
-        ``fn`` itself when no C compiler is available or compilation fails.
+        ``casadi.external`` of the verified cached library, with ``fn``'s name, inputs and
+        outputs; or ``fn`` itself, with a warning, when there is no compiler or it fails.
     """
-    cc = _compiler()
-    if cc is None:
-        log.warning("no C compiler found; %s runs interpreted (slower)", fn.name())
-        return fn
+    if not isinstance(fn, ca.Function):
+        raise ValueError(f"fn must be a casadi.Function, not {type(fn).__name__}")
+    if not isinstance(jacobian, (bool, ca.Function)):
+        raise ValueError(f"jacobian must be a bool or a casadi.Function, not {jacobian!r}")
+    if isinstance(flags, str) or not all(isinstance(f, str) for f in flags):
+        raise ValueError(f"flags must be a tuple of str, not {flags!r}")
+    flags = tuple(flags)
+    require = require or _env_flag("REQUIRE_COMPILED")
     name = fn.name()
-    with tempfile.TemporaryDirectory() as tmp:
+    cc = _find_compiler()
+    if cc is None:
+        return _fall_back(fn, "no C compiler found (set CC, or install gcc, cc or clang)",
+                          require, once="no-compiler")
+    with _private_dir("build") as tmp:
         gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         gen.add(fn)
         if isinstance(jacobian, ca.Function):
             gen.add(jacobian)
         elif jacobian:
             gen.add(fn.jacobian())
-        gen.generate(tmp + os.sep)
-        source = Path(tmp, f"{name}.c").read_text()
-    key = hashlib.sha256((source + cc + " ".join(flags) + ca.__version__).encode()).hexdigest()
-    folder = cache_dir()
-    lib = folder / f"{name}_{key[:20]}.so"
-    if not lib.exists():
-        folder.mkdir(parents=True, exist_ok=True)
-        src = folder / f"{name}_{key[:20]}.c"
-        src.write_text(source)
-        partial = lib.with_suffix(f".{os.getpid()}.tmp")
-        log.info("compiling %s (%d kB of C) into %s", name, len(source) // 1000, lib)
+        gen.generate(str(tmp) + os.sep)
+        source = tmp / f"{name}.c"
+        key = hashlib.sha256("\0".join(
+            [source.read_text(), cc.path, cc.version, *flags, platform.machine(),
+             ca.__version__]).encode()).hexdigest()[:20]
+        entry = _Entry(folder=cache_dir(), stem=f"{name}_{key}")
+        # Without the lock: a finished library is never modified, only replaced by rename.
+        ext, _ = _load_verified(entry, fn)
+        if ext is not None:
+            _count("loaded")
+            return ext
+        entry = _Entry(folder=_writable(entry.folder), stem=entry.stem)
+        with _locked(entry, name):
+            return _build_or_load(fn, entry, cc, flags, source, require)
+
+
+def _build_or_load(fn: ca.Function, entry: _Entry, cc: _Compiler, flags: tuple[str, ...],
+                   source: Path, require: bool) -> ca.Function:
+    """Under the key's lock: load what another process built, or build it."""
+    name = fn.name()
+    ext, damage = _load_verified(entry, fn)
+    if ext is not None:
+        _count("loaded")
+        return ext
+    if entry.failed.is_file() and not _env_flag("RETRY_COMPILE"):
+        error = entry.failed.read_text(errors="replace")
+        return _fall_back(fn, f"compiling {name} failed in an earlier run: {_summary(error)}",
+                          require, once=str(entry.failed),
+                          hint=f"recorded in {entry.failed}; delete it or set "
+                               "SPHEREROBOT_RETRY_COMPILE=1 to retry")
+    if damage:
+        log.warning("cached library %s is damaged (%s); rebuilding", entry.lib, damage)
+        _count("rebuilt")
+    _clean_leftovers(entry.folder)
+    log.info("compiling %s (%d kB of C; once, cached in %s)", name,
+             source.stat().st_size // 1000, entry.folder)
+    start = time.perf_counter()
+    partial = _temp_name(entry.lib)
+    try:
+        run = subprocess.run([*cc.command, "-shared", "-fPIC", *flags, str(source),
+                              "-o", str(partial)], capture_output=True, text=True,
+                             errors="replace", check=False)
+        error = None if run.returncode == 0 else \
+            (run.stderr.strip() or run.stdout.strip() or f"exit status {run.returncode}")
+        if error is None:
+            digest = _sha256(partial, sync=True)
+            partial.replace(entry.lib)  # atomic: readers see the whole library or none
+            _write_atomic(entry.manifest, f"{digest}  {entry.lib.name}\n")
+            ext, error = _load_verified(entry, fn)
+    except OSError as exc:  # the compiler did not start, or the cache filled up
+        run, error = None, f"{type(exc).__name__}: {exc}"
+    finally:
+        partial.unlink(missing_ok=True)
+    if error is not None:
+        # A compiler killed by a signal (returncode < 0, e.g. out of memory) may work next
+        # time; any other failure is deterministic for this key and is not retried.
+        if run is None or run.returncode >= 0:
+            with contextlib.suppress(OSError):
+                _write_atomic(entry.failed, error[:20000] + "\n")
+        return _fall_back(fn, f"compiling {name} with {cc.path} failed: {_summary(error)}",
+                          require, once=str(entry.failed),
+                          hint=f"recorded in {entry.failed}; set SPHEREROBOT_RETRY_COMPILE=1 "
+                               "to retry")
+    entry.failed.unlink(missing_ok=True)
+    log.info("compiled %s in %.1f s", name, time.perf_counter() - start)
+    _count("compiled")
+    return ext
+
+
+def _load_verified(entry: _Entry, fn: ca.Function) -> tuple[ca.Function | None, str | None]:
+    """The library as a Function if its checksum matches, else (None, what is wrong), with
+    (None, None) for a library that does not exist."""
+    try:
+        if not entry.lib.is_file():
+            return None, None
         try:
-            subprocess.run([cc, "-shared", "-fPIC", *flags, str(src), "-o", str(partial)],
-                           check=True, capture_output=True, text=True)
-        except (subprocess.CalledProcessError, OSError) as exc:
-            log.warning("compiling %s failed (%s); running it interpreted", name, exc)
-            return fn
+            recorded = entry.manifest.read_text().split()[0]
+        except (FileNotFoundError, IndexError):
+            return None, "no checksum recorded"
+        actual = _sha256(entry.lib)
+    except (OSError, UnicodeDecodeError) as exc:
+        return None, f"cannot be read: {exc}"
+    if actual != recorded:
+        return None, f"SHA-256 {actual[:12]}... differs from the recorded {recorded[:12]}..."
+    try:
+        ext = ca.external(fn.name(), str(entry.lib))
+    except RuntimeError as exc:
+        # CasADi lists every folder it searched; the loader's own error is the useful line.
+        mine = [line.split(f"{entry.lib}:", 1)[1].strip() for line in str(exc).splitlines()
+                if f"Error code: {entry.lib}:" in line]
+        return None, "loading failed: " + (mine[0] if mine else _summary(str(exc), lines=2))
+    if ext.name_in() != fn.name_in() or ext.name_out() != fn.name_out() or any(
+            ext.sparsity_in(i) != fn.sparsity_in(i) for i in range(fn.n_in())):
+        return None, "its signature differs from the Function's"
+    return ext, None
+
+
+def _fall_back(fn: ca.Function, reason: str, require: bool, *, once: str,
+               hint: str = "") -> ca.Function:
+    """``fn`` itself with one warning per cause, or CompileError if compiling is required."""
+    hint = f" ({hint})" if hint else ""
+    if require:
+        raise CompileError(f"{reason}; compiling was required{hint}")
+    _count("fallback")
+    message = f"{reason}; {fn.name()} runs interpreted (slower){hint}"
+    if _first_time(once):
+        log.warning("%s", message)
+    else:
+        log.debug("%s", message)
+    return fn
+
+
+def _find_compiler() -> _Compiler | None:
+    """The first compiler of $CC, gcc, cc, clang that exists; its version once per process."""
+    for spec in (os.environ.get("CC"), "gcc", "cc", "clang"):
+        command = tuple(shlex.split(spec)) if spec else ()
+        found = shutil.which(command[0]) if command else None
+        if found is None:
+            continue
+        command = (found, *command[1:])
+        with _mutex:
+            cached = _compilers.get(command)
+        if cached is not None:
+            return cached
+        try:
+            out = subprocess.run([*command, "--version"], capture_output=True, text=True,
+                                 errors="replace", timeout=60, check=False)
+            lines = (out.stdout.strip() or out.stderr.strip()).splitlines()
+            version = lines[0] if lines else "unknown"
+        except (OSError, subprocess.TimeoutExpired):
+            version = "unknown"
+        cc = _Compiler(command=command, path=os.path.realpath(found), version=version)
+        with _mutex:
+            _compilers[command] = cc
+        return cc
+    return None
+
+
+def _writable(folder: Path) -> Path:
+    """``folder`` if files can be created in it, else this process's private cache."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = _temp_name(folder / "probe")
+        probe.touch(exist_ok=False)
+        probe.unlink()
+        return folder
+    except OSError as exc:
+        reason = "it is a file" if folder.is_file() else exc.strerror or type(exc).__name__
+    with _mutex:
+        private = _private.get("cache")
+        if private is None or not private.is_dir():
+            private = Path(tempfile.mkdtemp(prefix=f"ocp-cache~{_HOST}~{os.getpid()}~"))
+            atexit.register(shutil.rmtree, private, ignore_errors=True)
+            _private["cache"] = private
+    if _first_time(f"unwritable {folder}"):
+        log.warning("compile cache %s is not writable (%s); using the private cache %s for "
+                    "this process (set SPHEREROBOT_CACHE to a writable folder)",
+                    folder, reason, private)
+    return private
+
+
+@contextlib.contextmanager
+def _locked(entry: _Entry, name: str) -> Iterator[None]:
+    if fcntl is None:  # pragma: no cover
+        yield
+        return
+    with open(entry.lock, "a") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            log.info("waiting for another process compiling %s into %s", name, entry.folder)
+            fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
         finally:
-            src.unlink(missing_ok=True)
-        partial.replace(lib)  # atomic: a concurrent run sees the whole library or none
-    return ca.external(name, str(lib))
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+@contextlib.contextmanager
+def _private_dir(kind: str) -> Iterator[Path]:
+    path = Path(tempfile.mkdtemp(prefix=f"ocp-{kind}~{_HOST}~{os.getpid()}~"))
+    try:
+        yield path
+    finally:
+        shutil.rmtree(path, ignore_errors=True)
+
+
+def _temp_name(final: Path) -> Path:
+    """A unique sibling of ``final`` that names its owner, for :func:`_clean_leftovers`."""
+    return final.with_name(f"{final.name}~{_HOST}~{os.getpid()}~{secrets.token_hex(4)}.tmp")
+
+
+def _clean_leftovers(folder: Path) -> None:
+    """Delete temporary files and folders of builds that were killed."""
+    now = time.time()
+    tmp = Path(tempfile.gettempdir())
+    files = [p for p in folder.glob("*.tmp") if p.is_file()]
+    # C files in the cache were written by older versions of this module.
+    files += [p for p in folder.glob("*.c") if _age(p, now) > STALE_AFTER]
+    with contextlib.suppress(OSError):
+        files += [p for p in tmp.glob("ocp-build~*") if _owned_dir(p)]
+    for path in files:
+        if _owner_gone(path) or _age(path, now) > STALE_AFTER:
+            _remove(path)
+    # A private cache lives as long as its process, however long that is.
+    with contextlib.suppress(OSError):
+        for path in tmp.glob("ocp-cache~*"):
+            if _owned_dir(path) and _owner_gone(path):
+                _remove(path)
+
+
+def _owner_gone(path: Path) -> bool:
+    """Whether ``path`` names (``...~host~pid~...``) a process of this host that has ended."""
+    parts = path.name.split("~")
+    return len(parts) >= 4 and parts[1] == _HOST and parts[2].isdigit() \
+        and not _alive(int(parts[2]))
+
+
+def _owned_dir(path: Path) -> bool:
+    return path.is_dir() and path.stat().st_uid == os.getuid()
+
+
+def _remove(path: Path) -> None:
+    log.debug("removing %s, left by a killed build", path)
+    with contextlib.suppress(OSError):
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # e.g. another user's process
+        return True
+    return True
+
+
+def _age(path: Path, now: float) -> float:
+    try:
+        return now - path.stat().st_mtime
+    except OSError:
+        return 0.0
+
+
+def _sha256(path: Path, *, sync: bool = False) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+        if sync:
+            os.fsync(handle.fileno())
+    return digest.hexdigest()
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    partial = _temp_name(path)
+    try:
+        with open(partial, "x") as handle:
+            handle.write(text)
+            handle.flush()
+            os.fsync(handle.fileno())
+        partial.replace(path)
+    finally:
+        partial.unlink(missing_ok=True)
+
+
+def _summary(error: str, lines: int = 4, chars: int = 500) -> str:
+    """The first lines of a compiler's error text, on one line."""
+    text = " | ".join([line.strip() for line in error.splitlines() if line.strip()][:lines])
+    return text if len(text) <= chars else text[:chars] + "..."
+
+
+def _env_flag(name: str) -> bool:
+    return any(os.environ.get(prefix + name, "") not in ("", "0")
+               for prefix in ("SPHEREROBOT_", "OCP_"))
+
+
+def _first_time(cause: str) -> bool:
+    with _mutex:
+        new = cause not in _warned
+        _warned.add(cause)
+    return new
+
+
+def _count(stat: str) -> None:
+    with _mutex:
+        _stats[stat] += 1
