@@ -2,13 +2,16 @@
 
 Generic over the plant and the controller: the robot's own loop is in
 :mod:`ocp.rolling.tracking`. The loop never stops on a failed controller step (the controller
-applies its fallback and the failure is counted), and an interrupted run (Ctrl-C) returns what
-it has so far, marked as stopped early.
+applies its fallback and the failure is counted). It stops early, keeping what it has and
+saying why in ``stop_reason``, on SIGINT or SIGTERM (checked at each step boundary, see
+:mod:`ocp.interrupt`), when the plant raises (an integrator failure) and when the plant state
+is not finite.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -16,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import interrupt
 from .mpc import MpcStep
 
 __all__ = ["LoopLog", "Progress", "run_loop"]
@@ -24,28 +28,51 @@ log = logging.getLogger(__name__)
 
 
 class Progress:
-    """A one-line progress bar on a terminal (silent elsewhere)."""
+    """Progress of a run: a redrawn bar on a terminal, else a plain line every few seconds.
 
-    def __init__(self, total: int, label: str = "", stream=None, enabled: bool | None = None):
+    Parameters
+    ----------
+    total : number of steps.
+    label : what runs.
+    stream : where to write (default ``sys.stderr``).
+    enabled : ``None`` (default) shows it; ``False`` hides it.
+    every : seconds between lines when ``stream`` is not a terminal.
+    """
+
+    def __init__(self, total: int, label: str = "", stream=None, enabled: bool | None = None,
+                 every: float = 5.0):
         self.total, self.label = max(total, 1), label
         self.stream = stream or sys.stderr
-        self.enabled = self.stream.isatty() if enabled is None else enabled
-        self._last = -1.0
+        self.enabled = True if enabled is None else bool(enabled)
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.every = every
+        self._start = time.monotonic()
+        self._last = -math.inf if self.tty else self._start
+        self._drawn = False
 
     def update(self, done: int, extra: str = "") -> None:
+        """Report ``done`` of ``total`` steps (throttled)."""
         if not self.enabled:
             return
         now = time.monotonic()
-        if now - self._last < 0.1 and done < self.total:
-            return
-        self._last = now
         frac = done / self.total
-        bar = "#" * int(30 * frac)
-        self.stream.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}% {extra}")
+        if self.tty:
+            if now - self._last < 0.1 and done < self.total:
+                return
+            bar = "#" * int(30 * frac)
+            self.stream.write(f"\r{self.label} [{bar:<30}] {100 * frac:5.1f}% {extra}")
+            self._drawn = True
+        else:
+            if now - self._last < self.every:
+                return
+            self.stream.write(f"{self.label}: {done}/{self.total} steps ({100 * frac:.0f} %), "
+                              f"{now - self._start:.0f} s {extra}".rstrip() + "\n")
+        self._last = now
         self.stream.flush()
 
     def close(self) -> None:
-        if self.enabled:
+        """End the bar's line (terminal)."""
+        if self.enabled and self.tty and self._drawn:
             self.stream.write("\n")
             self.stream.flush()
 
@@ -64,6 +91,7 @@ class LoopLog:
     fallback: np.ndarray
     status: list
     stopped_early: bool
+    stop_reason: str | None = None  # why the run ended before ``steps``, or None
 
 
 def run_loop(*, x0: np.ndarray, steps: int, dt: float,
@@ -77,45 +105,69 @@ def run_loop(*, x0: np.ndarray, steps: int, dt: float,
     Parameters
     ----------
     x0 : the plant's initial state.
+    steps : number of control periods, >= 1.
+    dt : control period [s].
     control : ``(k, t, measured_state) -> MpcStep``.
-    plant : ``(x, u, t, dt) -> x_next``, the true system.
+    plant : ``(x, u, t, dt) -> x_next``, the true system. A ``RuntimeError`` from it (an
+        integrator giving up) ends the run with that as the stop reason.
     measure : ``x -> measured state`` (noise added here).
     saturate : clips a control to its limits before it is applied.
     progress : shown while running.
+
+    Returns
+    -------
+    LoopLog
+        The periods run; ``stop_reason`` says why it ended early, if it did.
     """
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValueError(f"steps={steps!r} must be an integer >= 1 (a run of no steps does "
+                         "nothing)")
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt={dt!r} must be a finite number > 0")
     xs, us, ms, times, iters, oks, fbs, status = [np.asarray(x0, float)], [], [], [], [], [], \
         [], []
-    stopped = False
+    reason = None
     try:
-        for k in range(steps):
-            t = k * dt
-            y = measure(xs[-1])
-            res = control(k, t, y)
-            u = np.asarray(res.u, dtype=float)
-            if saturate is not None:
-                u = saturate(u)
-            x_next = plant(xs[-1], u, t, dt)
-            xs.append(x_next)
-            us.append(u)
-            ms.append(y)
-            times.append(res.solve_time_s)
-            iters.append(res.iterations)
-            oks.append(res.success)
-            fbs.append(res.fallback)
-            status.append(res.status)
-            if progress is not None:
-                progress.update(k + 1, f"step {1e3 * res.solve_time_s:6.2f} ms")
-            if not np.all(np.isfinite(x_next)):
-                log.error("the plant state is not finite at t=%.3f s; stopping", t + dt)
-                stopped = True
-                break
+        with interrupt.deferred():
+            for k in range(steps):
+                if interrupt.stop_requested() is not None:
+                    break
+                t = k * dt
+                y = measure(xs[-1])
+                res = control(k, t, y)
+                u = np.asarray(res.u, dtype=float)
+                if saturate is not None:
+                    u = saturate(u)
+                try:
+                    x_next = np.asarray(plant(xs[-1], u, t, dt), dtype=float)
+                except RuntimeError as exc:
+                    # cvodes giving up (too much work, a failed step): a result, not a crash.
+                    reason = (f"plant integration failed at t={t:.6g} s: "
+                              f"{_last_line(exc)}")
+                    break
+                xs.append(x_next)
+                us.append(u)
+                ms.append(y)
+                times.append(res.solve_time_s)
+                iters.append(res.iterations)
+                oks.append(res.success)
+                fbs.append(res.fallback)
+                status.append(res.status)
+                if progress is not None:
+                    progress.update(k + 1, f"step {1e3 * res.solve_time_s:6.2f} ms")
+                if not np.all(np.isfinite(x_next)):
+                    reason = f"the plant state is not finite at t={t + dt:.6g} s"
+                    break
     except KeyboardInterrupt:
-        log.warning("interrupted after %d of %d steps; keeping what was run", len(us), steps)
-        stopped = True
+        pass  # a second signal, or Ctrl-C without a handler: the reason is set below
     finally:
         if progress is not None:
             progress.close()
     K = len(us)
+    if reason is None and K < steps:
+        reason = interrupt.reason() or "interrupted"
+    if reason is not None:
+        log.warning("closed loop stopped after %d of %d steps: %s", K, steps, reason)
     xs = xs[:K + 1]
     nu = len(us[0]) if us else 0
     return LoopLog(
@@ -123,4 +175,9 @@ def run_loop(*, x0: np.ndarray, steps: int, dt: float,
         measured=np.array(ms).reshape(K, -1) if ms else np.zeros((0, len(x0))),
         step_time=np.array(times), iterations=np.array(iters, dtype=int),
         success=np.array(oks, dtype=bool), fallback=np.array(fbs, dtype=bool), status=status,
-        stopped_early=stopped or K < steps)
+        stopped_early=reason is not None, stop_reason=reason)
+
+
+def _last_line(exc: BaseException) -> str:
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return lines[-1] if lines else type(exc).__name__

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .io import atomic_path, write_text
+
 __all__ = ["OcpResult"]
 
 _ARRAYS = ("t", "x", "u", "w", "lam_x", "lam_g")
@@ -92,6 +94,8 @@ class OcpResult:
         ----------
         path : str or Path
             Ends in ``.npz`` or ``.json`` to write that one; with no suffix both are written.
+        Each file is written under a temporary name and renamed: a failed write (a full
+        disk) raises ``OSError`` and leaves no partial file.
 
         Returns
         -------
@@ -102,13 +106,14 @@ class OcpResult:
         if path.suffix not in ("", ".npz", ".json"):
             raise ValueError(f"path suffix {path.suffix!r} is not allowed; use .npz, .json or none")
         targets = [path] if path.suffix else [path.with_suffix(".npz"), path.with_suffix(".json")]
-        for target in targets:
+        for target in targets:  # each written atomically: never a truncated file
             if target.suffix == ".npz":
-                np.savez(target, meta=np.array(json.dumps(self._meta())),
-                         **{k: getattr(self, k) for k in _ARRAYS})
+                with atomic_path(target) as tmp:
+                    np.savez(tmp, meta=np.array(json.dumps(self._meta())),
+                             **{k: getattr(self, k) for k in _ARRAYS})
             else:
                 data = self._meta() | {k: getattr(self, k).tolist() for k in _ARRAYS}
-                target.write_text(json.dumps(data, indent=1))
+                write_text(target, json.dumps(data, indent=1))
         return targets
 
     @classmethod

@@ -13,6 +13,7 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
+from .io import atomic_path
 from .model import SphereRobot
 
 __all__ = ["SimulationResult", "Simulator", "simulate"]
@@ -74,8 +75,19 @@ class SimulationResult:
         return self.x[:, self.state_names.index(name)]
 
     def save(self, path: str | Path) -> Path:
-        """Write to ``.npz`` (all fields) or ``.csv`` (one row per sample) by the suffix."""
+        """Write to ``.npz`` (all fields) or ``.csv`` (one row per sample) by the suffix.
+
+        The file is written under a temporary name and renamed, so a failed write (a full
+        disk: ``OSError``) leaves no partial file.
+        """
         path = Path(path)
+        if path.suffix not in (".npz", ".csv"):
+            raise ValueError(f"cannot save to {path.name!r}: suffix must be .npz or .csv")
+        with atomic_path(path) as tmp:
+            self._write(tmp)
+        return path
+
+    def _write(self, path: Path) -> None:
         if path.suffix == ".npz":
             np.savez(
                 path, t=self.t, x=self.x, tau=self.tau, energy=self.energy,
@@ -93,9 +105,6 @@ class SimulationResult:
                     w.writerow([repr(float(v)) for v in (
                         self.t[k], *self.x[k], *self.tau[k], self.energy[k],
                         *self.rolling_residual[k])])
-        else:
-            raise ValueError(f"cannot save to {path.name!r}: suffix must be .npz or .csv")
-        return path
 
     @classmethod
     def load(cls, path: str | Path) -> SimulationResult:
@@ -112,10 +121,12 @@ class SimulationResult:
 
 
 class Simulator:
-    """A CasADi integrator for one robot, built once and reused over many intervals.
+    """CasADi integrators for one robot, built once and reused over many calls.
 
-    The integrator runs on ``[0, 1]`` with time scaled by the interval's length, so one
-    integrator serves any grid; the torques are held over each interval.
+    Two kinds, both built lazily and kept: a step integrator on ``[0, 1]`` with time scaled by
+    the interval's length (one integrator for any interval, for torques that change at every
+    sample), and grid integrators for torques held over many samples, one per relative output
+    grid (the chunks of a uniform grid share one).
 
     Parameters
     ----------
@@ -126,45 +137,87 @@ class Simulator:
         Relative and absolute tolerances (variable-step plugins).
     hold : bool
         The motors hold every mass still (torques from :attr:`SphereRobot.holding_torque`).
+    max_steps_per_interval : int
+        Integrator steps allowed between two output samples (cvodes ``max_num_steps``); more
+        fails the call with a ``RuntimeError`` instead of running on for minutes.
     """
 
     def __init__(self, robot: SphereRobot, *, integrator: str = "cvodes", rtol: float = 1e-10,
-                 atol: float = 1e-10, hold: bool = False) -> None:
+                 atol: float = 1e-10, hold: bool = False,
+                 max_steps_per_interval: int = 20_000) -> None:
         for name, tol in (("rtol", rtol), ("atol", atol)):
             if not (np.isfinite(tol) and 0 < tol < 1):
                 raise ValueError(f"{name}={tol!r} must be in (0, 1)")
         if integrator not in ("cvodes", "idas", "rk", "collocation"):
             raise ValueError(f"integrator={integrator!r}; allowed: cvodes, idas, rk, collocation")
+        if isinstance(max_steps_per_interval, bool) or not isinstance(
+                max_steps_per_interval, (int, np.integer)) or max_steps_per_interval < 1:
+            raise ValueError(f"max_steps_per_interval={max_steps_per_interval!r} must be an "
+                             "integer >= 1")
         self.robot = robot
         self.hold = hold
         x = ca.SX.sym("x", robot.nx)
         tau = ca.SX.sym("tau", robot.nu)
         dt = ca.SX.sym("dt")
         applied = robot.holding_torque(x) if hold else tau
-        ode = dt * robot.f(x, applied)
         opts: dict = {}
         if integrator in ("cvodes", "idas"):
-            opts = {"reltol": rtol, "abstol": atol, "max_num_steps": 1_000_000}
-        self._integrator = ca.integrator("sim", integrator,
-                                         {"x": x, "p": ca.vertcat(tau, dt), "ode": ode},
-                                         0.0, 1.0, opts)
+            # SUNDIALS' own warnings go to the C stderr unformatted; a failure is reported as
+            # the run's stop reason instead.
+            opts = {"reltol": rtol, "abstol": atol, "disable_internal_warnings": True,
+                    "max_num_steps": int(max_steps_per_interval)}
         self._plugin, self._opts = integrator, opts
+        self._scaled = {"x": x, "p": ca.vertcat(tau, dt), "ode": dt * robot.f(x, applied)}
         self._dae = {"x": x, "p": tau, "ode": robot.f(x, applied)}
+        self._integrator: ca.Function | None = None
+        self._grids: dict[tuple[float, ...], ca.Function] = {}
+        #: Integrator steps taken by this simulator's calls so far (cvodes and idas).
+        self.steps_taken = 0
+
+    def _count(self, fn: ca.Function) -> None:
+        self.steps_taken += int(fn.stats().get("nsteps", 0) or 0)
 
     def trajectory(self, x0: np.ndarray, tau: np.ndarray, t: np.ndarray) -> np.ndarray:
         """States on the grid ``t`` (rows) with ``tau`` held throughout, in one integration.
 
         Without torque jumps the integrator never restarts, which keeps its error to what its
         tolerances allow (a restart at every sample costs about a factor 10 in energy drift).
+        The dynamics do not depend on time, so the integrator is built for ``t - t[0]`` and
+        kept for the next grid of the same spacing.
+
+        Raises
+        ------
+        RuntimeError
+            When the integrator gives up (too much work, a failed step).
         """
-        integ = ca.integrator("sim_grid", self._plugin, self._dae, float(t[0]), t[1:] if
-                              t.size > 1 else t, self._opts)
-        xf = np.asarray(integ(x0=x0, p=np.asarray(tau, float).ravel())["xf"], dtype=float)
+        t = np.asarray(t, dtype=float).ravel()
+        rel = t[1:] - t[0]
+        key = tuple(np.round(rel / rel[-1], 12)) + (round(float(rel[-1]), 12),)
+        integ = self._grids.get(key)
+        if integ is None:
+            if len(self._grids) > 16:  # a caller with ever-new grids: do not keep them all
+                self._grids.clear()
+            integ = self._grids[key] = ca.integrator("sim_grid", self._plugin, self._dae, 0.0,
+                                                     rel, self._opts)
+        try:
+            xf = np.asarray(integ(x0=x0, p=np.asarray(tau, float).ravel())["xf"], dtype=float)
+        finally:
+            self._count(integ)
         return np.vstack([x0, xf.T])
 
     def step(self, x0: np.ndarray, tau: np.ndarray, dt: float) -> np.ndarray:
-        """The state ``dt`` seconds after ``x0`` with ``tau`` held [N m]."""
-        out = self._integrator(x0=x0, p=np.concatenate([np.asarray(tau, float).ravel(), [dt]]))
+        """The state ``dt`` seconds after ``x0`` with ``tau`` held [N m].
+
+        Raises ``RuntimeError`` when the integrator gives up.
+        """
+        if self._integrator is None:
+            self._integrator = ca.integrator("sim", self._plugin, self._scaled, 0.0, 1.0,
+                                             self._opts)
+        try:
+            out = self._integrator(x0=x0, p=np.concatenate([np.asarray(tau, float).ravel(),
+                                                            [dt]]))
+        finally:
+            self._count(self._integrator)
         return np.asarray(out["xf"], dtype=float).ravel()
 
     def applied_torque(self, x: np.ndarray, tau: np.ndarray) -> np.ndarray:
@@ -219,6 +272,53 @@ def _rail_violation(robot: SphereRobot, x: np.ndarray) -> tuple[int, str] | None
     return None
 
 
+#: Samples per grid integration: few enough restarts to keep the energy drift at the
+#: tolerance's level, often enough to poll ``stop`` and the step budget.
+CHUNK = 200
+
+
+def _check_start(robot: SphereRobot, x0) -> np.ndarray:
+    x0 = np.asarray(x0, dtype=float).ravel()
+    if x0.size != robot.nx or not np.all(np.isfinite(x0)):
+        raise ValueError(f"x0 must hold {robot.nx} finite values, got {x0.tolist()}")
+    if np.max(np.abs(x0)) > 1e12:
+        raise ValueError(f"x0 holds {np.max(np.abs(x0)):.3g}; states beyond 1e12 (m, rad, "
+                         "rad/s, m/s) are not physical")
+    x0 = x0.copy()
+    if robot.orientation == "quaternion":
+        n = float(np.linalg.norm(x0[0:4]))
+        if not 0.5 <= n <= 2.0:
+            raise ValueError(f"x0's quaternion (qw, qx, qy, qz) = {x0[0:4].tolist()} has norm "
+                             f"{n:.6g}; needs a unit quaternion (a norm in [0.5, 2] is "
+                             "normalised)")
+        if abs(n - 1) > 1e-6:
+            log.warning("x0's quaternion has norm %.6g; normalised", n)
+        x0[0:4] /= n
+    elif abs(np.sin(x0[robot.index("theta")])) < 1e-3:
+        raise ValueError(f"x0 has theta={x0[robot.index('theta')]!r}, at the Euler form's "
+                         "singularity sin(theta) = 0 (rail 1 vertical); start with theta away "
+                         "from 0 and pi, or use the quaternion form")
+    bad = _rail_violation(robot, x0)
+    if bad is not None:
+        i, _ = bad
+        raise ValueError(f"x0 puts d{i + 1}={x0[robot.rail_indices[i]]!r} outside the rail range "
+                         f"[{robot.params.rail_min}, {robot.params.rail_max}] m")
+    return x0
+
+
+def _failure(robot: SphereRobot, exc: RuntimeError, t: float, x: np.ndarray) -> str:
+    """A stop reason for an integrator that gave up at ``t`` from state ``x``."""
+    if "KeyboardInterrupt" in str(exc):
+        raise KeyboardInterrupt from exc
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    text = f"integrator failed at t={t:.6g} s ({lines[-1] if lines else 'no message'})"
+    if "TOO_MUCH_WORK" in str(exc) or "mxstep" in str(exc).lower():
+        text += "; the motion is too fast for the tolerance"
+    if robot.orientation == "euler" and abs(np.sin(x[robot.index("theta")])) < 1e-2:
+        text += "; near the Euler singularity sin(theta) = 0: use the quaternion form"
+    return text
+
+
 def simulate(
     robot: SphereRobot,
     x0,
@@ -229,6 +329,8 @@ def simulate(
     rtol: float = 1e-10,
     atol: float = 1e-10,
     simulator: Simulator | None = None,
+    max_steps: int = 5_000_000,
+    stop: Callable[[], str | None] | None = None,
 ) -> SimulationResult:
     """Simulate the robot from ``x0`` over the grid ``t``.
 
@@ -237,81 +339,103 @@ def simulate(
     robot : SphereRobot
     x0 : array_like (nx)
         Initial state (see :meth:`SphereRobot.state_from_euler`); the rolling constraint holds
-        by the form of the state. A quaternion off unit norm is normalised.
+        by the form of the state. A quaternion of norm in [0.5, 2] is normalised; the Euler
+        form refuses ``sin(theta)`` within 1e-3 of 0 (its singularity).
     tau : array_like or callable or "hold"
         Motor torques [N m]: four constants; an array ``(len(t), 4)`` or ``(len(t) - 1, 4)``
         held from each sample to the next; a callable ``tau(t) -> (4,)`` sampled at the grid
-        and held; or ``"hold"``, the torques that keep every mass still (PHYSICS.md item 5b).
+        and held; or ``"hold"``, the torques that keep every mass still (docs/physics.md,
+        item 5b).
     t : array_like
         Output grid [s], strictly increasing.
     integrator, rtol, atol :
         CasADi integrator plugin and tolerances.
     simulator : Simulator, optional
-        A prebuilt simulator (to reuse its integrator over many calls).
+        A prebuilt simulator (to reuse its integrators over many calls).
+    max_steps : int
+        Integrator steps allowed for the whole run; more ends it with a stop reason (a bound
+        on the work, so an extreme start ends instead of running for hours).
+    stop : callable, optional
+        Polled between stretches of the integration (about every ``CHUNK`` samples, and at
+        every sample where torques change); a string it returns ends the run with that stop
+        reason (for example on a signal; see ``ocp.interrupt``).
 
     Returns
     -------
     SimulationResult
-        When a mass reaches an end of its rail the run stops at that instant (found by
-        bisection to 1e-9 of the interval), ``stop_reason`` says which mass and end, and a
-        warning is logged: a mass never runs outside the shell.
+        ``stop_reason`` says why a run ended before ``t[-1]``, and a warning is logged: a mass
+        reached an end of its rail (the run stops at that instant, found by bisection to 1e-9
+        of the interval: a mass never runs outside the shell), the integrator gave up, the
+        step budget ran out, or ``stop`` asked. The samples up to then are kept.
     """
     t = _check_grid(t)
-    x0 = np.asarray(x0, dtype=float).ravel()
-    if x0.size != robot.nx or not np.all(np.isfinite(x0)):
-        raise ValueError(f"x0 must hold {robot.nx} finite values, got {x0.tolist()}")
-    if robot.orientation == "quaternion":
-        n = np.linalg.norm(x0[0:4])
-        if n < 1e-12:
-            raise ValueError("x0 has a zero quaternion")
-        if abs(n - 1) > 1e-6:
-            log.warning("x0's quaternion has norm %.6g; normalised", n)
-        x0 = x0.copy()
-        x0[0:4] /= n
-    bad = _rail_violation(robot, x0)
-    if bad is not None:
-        i, end = bad
-        raise ValueError(f"x0 puts d{i + 1}={x0[robot.rail_indices[i]]!r} outside the rail range "
-                         f"[{robot.params.rail_min}, {robot.params.rail_max}] m")
+    x0 = _check_start(robot, x0)
+    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) \
+            or max_steps < 1:
+        raise ValueError(f"max_steps={max_steps!r} must be an integer >= 1")
     hold = isinstance(tau, str)
     if hold and tau != "hold":
         raise ValueError(f"tau={tau!r}: a string must be 'hold'")
     sim = simulator or Simulator(robot, integrator=integrator, rtol=rtol, atol=atol, hold=hold)
     schedule = (lambda k: np.zeros(robot.nu)) if hold else _torque_schedule(tau, t, robot.nu)
+    first_step = sim.steps_taken
+
+    def poll(tk: float) -> str | None:
+        if stop is not None and (why := stop()):
+            return f"{why} at t={tk:.6g} s"
+        if sim.steps_taken - first_step > max_steps:
+            return (f"integrator work limit: more than {max_steps} steps by t={tk:.6g} s "
+                    "(the motion is too fast or too stiff for the tolerance)")
+        return None
 
     xs, taus, ts = [x0], [], [t[0]]
     stop_reason = None
     constant = hold or (not callable(tau) and np.asarray(tau, dtype=float).ndim <= 1)
     if constant:
-        # One integration over the whole grid; the stepping loop below only replays the
-        # interval where a mass first leaves its rail, if one does.
-        X = sim.trajectory(x0, schedule(0), t)
-        first = next((k for k in range(1, t.size) if not np.all(np.isfinite(X[k]))
-                      or _rail_violation(robot, X[k]) is not None), t.size)
-        xs = list(X[:first])
-        ts = list(t[:first])
-        taus = [sim.applied_torque(xk, schedule(0)) for xk in xs[:-1]]
+        # Grid integrations of CHUNK samples; the stepping loop below only replays the
+        # interval where a mass first leaves its rail or the integrator gives up, if one does.
+        u0 = schedule(0)
+        k = 0
+        while k < t.size - 1 and (stop_reason := poll(t[k])) is None:
+            end = min(k + CHUNK, t.size - 1)
+            try:
+                X = sim.trajectory(xs[-1], u0, t[k:end + 1])
+            except RuntimeError as exc:
+                _failure(robot, exc, t[k], xs[-1])  # re-raises an interrupt
+                break
+            bad = next((j for j in range(1, X.shape[0]) if not np.all(np.isfinite(X[j]))
+                        or _rail_violation(robot, X[j]) is not None), None)
+            good = X.shape[0] if bad is None else bad
+            xs.extend(X[1:good])
+            ts.extend(t[k + 1:k + good])
+            k += good - 1
+            if bad is not None:
+                break
+        taus = [sim.applied_torque(xk, u0) for xk in xs[:-1]]
     for k in range(len(xs) - 1, t.size - 1):
+        if stop_reason is not None or (stop_reason := poll(t[k])) is not None:
+            break
         u = schedule(k)
         taus.append(sim.applied_torque(xs[-1], u))
         dt = t[k + 1] - t[k]
-        x_next = sim.step(xs[-1], u, dt)
+        try:
+            x_next = sim.step(xs[-1], u, dt)
+        except RuntimeError as exc:
+            stop_reason = _failure(robot, exc, t[k], xs[-1])
+            break
         if not np.all(np.isfinite(x_next)):
             stop_reason = f"integration failed (non-finite state) at t={t[k]:.6g} s"
             break
         bad = _rail_violation(robot, x_next)
         if bad is not None:
-            lo, hi = 0.0, dt
-            for _ in range(60):
-                mid = 0.5 * (lo + hi)
-                if _rail_violation(robot, sim.step(xs[-1], u, mid)) is None:
-                    lo = mid
-                else:
-                    hi = mid
-                if hi - lo < 1e-9 * dt:
-                    break
+            try:
+                lo = _first_contact(robot, sim, xs[-1], u, dt)
+                x_hit = sim.step(xs[-1], u, lo)
+            except RuntimeError as exc:
+                stop_reason = _failure(robot, exc, t[k], xs[-1])
+                break
             i, end = bad
-            xs.append(sim.step(xs[-1], u, lo))
+            xs.append(x_hit)
             ts.append(t[k] + lo)
             stop_reason = (f"mass {i + 1} reached {end} "
                            f"({getattr(robot.params, end)} m) at t={t[k] + lo:.6g} s")
@@ -320,6 +444,7 @@ def simulate(
         ts.append(t[k + 1])
     if stop_reason:
         log.warning("simulation stopped: %s", stop_reason)
+    del taus[len(xs) - 1:]  # a torque per interval kept, then the last row repeats
     taus.append(taus[-1] if taus else sim.applied_torque(xs[-1], schedule(0)))
     X = np.array(xs)
     return SimulationResult(
@@ -330,6 +455,21 @@ def simulate(
         state_names=robot.state_names, control_names=robot.control_names,
         orientation=robot.orientation, params=robot.params.to_dict(), stop_reason=stop_reason,
     )
+
+
+def _first_contact(robot: SphereRobot, sim: Simulator, x: np.ndarray, u: np.ndarray,
+                   dt: float) -> float:
+    """The last time in ``[0, dt]`` with every mass on its rail, by bisection to 1e-9 dt."""
+    lo, hi = 0.0, dt
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if _rail_violation(robot, sim.step(x, u, mid)) is None:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-9 * dt:
+            break
+    return lo
 
 
 def _map(fn: ca.Function, X: np.ndarray) -> np.ndarray:

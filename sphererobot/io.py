@@ -1,0 +1,86 @@
+"""Writing result files atomically: a temporary name in the same folder, then a rename.
+
+A reader (or a user after a full disk, a kill, a crash) sees either the old file or the
+complete new one, never a truncated one: ``os.replace`` within one folder is atomic on POSIX
+and Windows. The temporary files are hidden (``.name.XXXX.suffix``, keeping the suffix so
+writers that go by it, as ``numpy.savez`` and ``matplotlib`` do, still work) and removed when
+the write fails.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["atomic_path", "json_default", "staged_dir", "write_json", "write_text"]
+
+
+@contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """A temporary path beside ``path`` to write to; renamed to ``path`` on success.
+
+    On an exception (``OSError`` of a full disk included) the temporary file is removed and
+    ``path`` is left as it was.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix or ".tmp",
+                               dir=path.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, path)
+    except BaseException:
+        tmp_path.unlink(missing_ok=True)
+        raise
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically (flushed to disk before the rename)."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with tmp.open("w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+    return path
+
+
+def json_default(o):
+    """``json.dumps`` fallback: numpy arrays as lists, numpy scalars as Python numbers."""
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"cannot write {type(o).__name__} to JSON")
+
+
+def write_json(path: str | Path, data: dict, *, indent: int | None = 1) -> Path:
+    """Write ``data`` as JSON atomically (numpy arrays as lists)."""
+    return write_text(path, json.dumps(data, indent=indent, default=json_default))
+
+
+@contextmanager
+def staged_dir(out: str | Path) -> Iterator[Path]:
+    """A hidden temporary folder in ``out`` whose files move into ``out`` on success.
+
+    For writers that produce several files at once (a set of figures): each file is renamed
+    into ``out`` (atomic per file); on an exception the folder and its files are removed.
+    """
+    out = Path(out)
+    stage = Path(tempfile.mkdtemp(prefix=".staging.", dir=out))
+    try:
+        yield stage
+        for f in sorted(stage.iterdir()):
+            os.replace(f, out / f.name)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
