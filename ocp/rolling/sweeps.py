@@ -1,0 +1,557 @@
+"""The robot's sweeps: Monte Carlo of closed-loop MPC runs, and designs against tasks.
+
+Both map cases to rows with the generic runner (:func:`ocp.sweep.run_sweep`):
+
+- :func:`monte_carlo`: closed-loop tracking runs of one scenario whose plant has random
+  parameter errors (per field, uniform or normal), a measurement-noise realisation and an
+  optional push at a random time, direction and size. A run *fails* by a criterion the user
+  sets (:class:`FailCriterion`): by default when the centre strays more than 0.15 m from the
+  reference at any period, or the plant state stops being finite.
+- :func:`design_sweep`: plans over a grid or a random sample of design parameters and tasks
+  (targets, horizons). Each case says whether the plan is feasible, infeasible (the robot's
+  limits explain the failure or the solver proved it) or not converged, with the objective,
+  the solve time, the miss of the cvodes replay, the peak torque and the friction used.
+
+Every worker builds its tracker or planner once (:func:`ocp.sweep.worker_cache`); a case
+changes only the plant, the noise and the push, or the design's parameters.
+"""
+
+from __future__ import annotations
+
+import inspect
+import itertools
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from sphererobot import RobotParams, SphereRobot
+
+from ..sweep import SweepResult, case_rng, case_seed, run_sweep, worker_cache
+from .references import PathReference
+
+__all__ = ["PARAM_FIELDS", "DesignCase", "FailCriterion", "McCase",
+           "McScenario", "ParamError", "design_cases", "design_sweep", "mc_cases",
+           "monte_carlo", "params_with", "plan_outcome"]
+
+#: The parameters a sweep can vary (the names of ``RobotParams.param_names``).
+PARAM_FIELDS: tuple[str, ...] = (
+    "shell_mass", "moving_mass", "radius", "inertia_xx", "inertia_yy", "inertia_zz", "gravity",
+    "pulley_radius", "motor_damping", "rolling_damping", "rail_min", "rail_max",
+    "torque_limit", "friction_coefficient")
+PATHS = ("line", "circle", "figure8")
+
+
+def _param_values(p: RobotParams) -> dict[str, float]:
+    d = {k: float(getattr(p, k)) for k in PARAM_FIELDS if not k.startswith("inertia_")}
+    d.update(zip(("inertia_xx", "inertia_yy", "inertia_zz"), map(float, p.shell_inertia)))
+    return d
+
+
+def params_with(base: RobotParams, values: dict[str, float]) -> RobotParams:
+    """``base`` with some of :data:`PARAM_FIELDS` changed (validated as ``RobotParams``)."""
+    bad = sorted(set(values) - set(PARAM_FIELDS))
+    if bad:
+        raise ValueError(f"unknown parameter(s) {', '.join(bad)}; allowed: "
+                         f"{', '.join(PARAM_FIELDS)}")
+    inertia = list(base.shell_inertia)
+    changes = {}
+    for k, v in values.items():
+        if k.startswith("inertia_"):
+            inertia["xyz".index(k[-1])] = float(v)
+        else:
+            changes[k] = float(v)
+    return base.replace(**changes, shell_inertia=inertia)
+
+
+# -- Monte Carlo ----------------------------------------------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class ParamError:
+    """A random error on one plant parameter.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`PARAM_FIELDS`.
+    kind : {"uniform", "normal"}
+        Uniform in ``[-scale, scale]`` or normal with standard deviation ``scale``.
+    scale : float
+        Size of the error: a fraction of the centre value (``relative``) or in the
+        parameter's own unit.
+    relative : bool
+        Scale the centre value by ``1 + error`` (default) or add the error to it (for
+        parameters that are zero at the centre, such as damping).
+    """
+
+    name: str
+    kind: Literal["uniform", "normal"] = "uniform"
+    scale: float = 0.1
+    relative: bool = True
+
+    def __post_init__(self) -> None:
+        if self.name not in PARAM_FIELDS:
+            raise ValueError(f"unknown parameter {self.name!r}; allowed: "
+                             f"{', '.join(PARAM_FIELDS)}")
+        if self.kind not in ("uniform", "normal"):
+            raise ValueError(f"kind={self.kind!r} is not allowed; choose uniform or normal")
+        if not (math.isfinite(self.scale) and self.scale >= 0):
+            raise ValueError(f"scale={self.scale!r} must be a finite number >= 0")
+
+    def draw(self, centre: float, rng: np.random.Generator) -> float:
+        e = rng.uniform(-self.scale, self.scale) if self.kind == "uniform" else \
+            rng.normal(0.0, self.scale)
+        return centre * (1.0 + e) if self.relative else centre + e
+
+
+@dataclass(frozen=True, kw_only=True)
+class FailCriterion:
+    """When a closed-loop run counts as failed (any one limit exceeded).
+
+    Parameters
+    ----------
+    max_error_m : float, optional
+        Largest distance from the reference at a period start [m] (default 0.15).
+    rms_error_m : float, optional
+        RMS distance from the reference [m].
+    max_impacts : int, optional
+        End-stop impacts allowed.
+    max_solver_failures : int, optional
+        Controller steps allowed to fail.
+
+    A run whose plant state stops being finite (it stopped early) always fails.
+    """
+
+    max_error_m: float | None = 0.15
+    rms_error_m: float | None = None
+    max_impacts: int | None = None
+    max_solver_failures: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("max_error_m", "rms_error_m", "max_impacts", "max_solver_failures"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}={v!r} must be a finite number >= 0 or None")
+
+    def __call__(self, row: dict) -> str | None:
+        """Why ``row`` failed, or ``None``."""
+        if row.get("stopped_early"):
+            return "the run stopped early (plant state not finite)"
+        checks = (("max_error_m", "max_error_m", "max tracking error {:.3g} m > {:g} m"),
+                  ("rms_error_m", "rms_error_m", "RMS tracking error {:.3g} m > {:g} m"),
+                  ("max_impacts", "end_stop_impacts", "{:d} end-stop impacts > {:d}"),
+                  ("max_solver_failures", "solver_failures", "{:d} solver failures > {:d}"))
+        for limit_name, column, text in checks:
+            limit, value = getattr(self, limit_name), row.get(column)
+            if limit is not None and value is not None and value > limit:
+                return text.format(value, limit)
+        return None
+
+
+@dataclass(frozen=True, kw_only=True)
+class McScenario:
+    """The centre of a Monte Carlo sweep: the scenario of ``sphererobot mpc``.
+
+    Parameters
+    ----------
+    preset : {"paper", "prototype"}
+        The controller's (nominal) robot.
+    path : str
+        ``line``, ``circle``, ``figure8`` or the name of a CSV file of x,y waypoints.
+    radius : float
+        Circle radius / figure-eight half-width [m].
+    speed : float
+        Speed along the path after a 1 s ramp [m/s].
+    duration : float
+        Length of each run [s].
+    rate : float
+        Control rate [Hz].
+    horizon : int
+        Prediction intervals.
+    scheme : {"rti", "full"}
+    mismatch : float
+        Plant parameters off by this fraction before the random errors
+        (:func:`ocp.rolling.tracking.mismatched`).
+    noise : float
+        Standard deviation of the measurement noise [m]; each case has its own realisation.
+    push : (t, F_x, F_y), optional
+        A 0.1 s push [s, N, N] in every run (replaced by a random push when
+        ``push_force`` is given).
+    push_force : (lo, hi), optional
+        A random push in each run: size uniform in ``[lo, hi]`` N, direction uniform, time
+        uniform in ``push_window``.
+    push_window : (t0, t1), optional
+        Times of the random push [s]; default the middle 60 % of the run.
+    """
+
+    preset: str = "paper"
+    path: str = "circle"
+    radius: float = 0.6
+    speed: float = 0.3
+    duration: float = 5.0
+    rate: float = 20.0
+    horizon: int = 20
+    scheme: Literal["rti", "full"] = "rti"
+    mismatch: float = 0.0
+    noise: float = 0.0
+    push: tuple[float, float, float] | None = None
+    push_force: tuple[float, float] | None = None
+    push_window: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        RobotParams.preset(self.preset)  # raises on an unknown preset
+        if self.path not in PATHS and not self.path.endswith(".csv"):
+            raise ValueError(f"unknown path {self.path!r}; allowed: {', '.join(PATHS)} or a "
+                             "FILE.csv of x,y waypoints")
+        for name in ("radius", "speed", "duration", "rate"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}={v!r} must be a finite number > 0")
+        if not (math.isfinite(self.noise) and self.noise >= 0):
+            raise ValueError(f"noise={self.noise!r} must be a finite number >= 0")
+        if self.push_force is not None:
+            lo, hi = self.push_force
+            if not (0 <= lo <= hi and math.isfinite(hi)):
+                raise ValueError(f"push_force={self.push_force!r} needs 0 <= lo <= hi [N]")
+        if self.push_window is not None:
+            t0, t1 = self.push_window
+            if not (0 <= t0 <= t1 <= self.duration):
+                raise ValueError(f"push_window={self.push_window!r} must lie in "
+                                 f"[0, duration={self.duration}] s")
+
+    def reference(self) -> PathReference:
+        """The reference path."""
+        from . import references as refs
+
+        if self.path == "line":
+            return refs.line(length=self.speed * self.duration + 1.0, speed=self.speed)
+        if self.path == "circle":
+            return refs.circle(self.radius, speed=self.speed)
+        if self.path == "figure8":
+            return refs.figure_eight(self.radius, speed=self.speed)
+        return refs.from_csv(Path(self.path), speed=self.speed)
+
+    def plant_centre(self) -> RobotParams:
+        """The plant's parameters before the random errors."""
+        from .tracking import mismatched
+
+        p = RobotParams.preset(self.preset)
+        return mismatched(p, self.mismatch) if self.mismatch else p
+
+
+def mc_cases(scenario: McScenario, n: int, *, seed: int = 0,
+             param_errors: tuple[ParamError, ...] = ()) -> list[dict]:
+    """``n`` cases: each case's plant parameters, noise seed and push, drawn from its seed.
+
+    Case ``i`` draws from :func:`ocp.sweep.case_rng` ``(seed, i)``, so the first cases of
+    a longer sweep are those of a shorter one.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"n={n!r} must be an integer >= 1")
+    centre = scenario.plant_centre()
+    base = _param_values(centre)
+    cases = []
+    for i in range(n):
+        rng = case_rng(seed, i)
+        for _attempt in range(100):
+            values = dict(base)
+            for err in param_errors:
+                values[err.name] = err.draw(base[err.name], rng)
+            try:
+                params_with(centre, values)
+                break
+            except ValueError:
+                continue  # an impossible robot (a negative mass, rails past the shell): redraw
+        else:
+            raise ValueError(f"the parameter errors {param_errors} give no valid robot in 100 "
+                             "draws; make them smaller")
+        push_t, fx, fy = math.nan, 0.0, 0.0
+        if scenario.push_force is not None:
+            t0, t1 = scenario.push_window or (0.2 * scenario.duration, 0.8 * scenario.duration)
+            push_t = float(rng.uniform(t0, t1))
+            size = float(rng.uniform(*scenario.push_force))
+            angle = float(rng.uniform(0.0, 2 * math.pi))
+            fx, fy = size * math.cos(angle), size * math.sin(angle)
+        elif scenario.push is not None:
+            push_t, fx, fy = map(float, scenario.push)
+        cases.append({"case_id": i, "seed": seed, "noise_seed": case_seed(seed, i),
+                      "push_t_s": push_t, "push_fx_n": fx, "push_fy_n": fy,
+                      **{f"plant_{k}": float(v) for k, v in values.items()}})
+    return cases
+
+
+@dataclass(frozen=True, kw_only=True)
+class McCase:
+    """The case function of a Monte Carlo sweep: one closed-loop run per case.
+
+    Parameters
+    ----------
+    scenario : McScenario
+    trajectories : bool
+        Return the run's arrays (``t``, ``position``, ``reference``, ``tau``).
+    """
+
+    scenario: McScenario
+    trajectories: bool = False
+    timing_columns = ("step_time_median_s", "step_time_p95_s", "step_time_max_s")
+    array_dims = {"t": ("time",), "position": ("time", "xy"), "reference": ("time", "xy"),
+                  "tau": ("step", "motor")}
+
+    def tracker(self):
+        """This process's tracker for the scenario (built on first use)."""
+        from .tracking import TrackingSpec, build_tracker
+
+        s = self.scenario
+        key = ("tracker", s.preset, s.rate, s.horizon, s.scheme)
+        return worker_cache(key, lambda: build_tracker(
+            SphereRobot(RobotParams.preset(s.preset), "quaternion"),
+            TrackingSpec(intervals=s.horizon, dt=1.0 / s.rate, scheme=s.scheme)))
+
+    def __call__(self, case: dict) -> dict:
+        from .tracking import track
+
+        s = self.scenario
+        plant = params_with(RobotParams.preset(s.preset),
+                            {k: case[f"plant_{k}"] for k in PARAM_FIELDS})
+        push = None if math.isnan(case["push_t_s"]) else (
+            case["push_t_s"], case["push_fx_n"], case["push_fy_n"])
+        reference = worker_cache(("reference", s), s.reference)
+        result = track(self.tracker(), reference, duration=s.duration, plant_params=plant,
+                       noise=s.noise, push=push, seed=case["noise_seed"], progress=False)
+        m = result.metrics()
+        row = {"rms_error_m": m["rms_tracking_error_m"], "max_error_m": m["max_tracking_error_m"],
+               "final_error_m": float(result.tracking_error[-1]),
+               "solver_failures": m["solver_failures"], "end_stop_impacts": m["end_stop_impacts"],
+               "steps": m["steps"], "stopped_early": m["stopped_early"],
+               **{k: m[k] for k in self.timing_columns}}
+        if self.trajectories:
+            row.update(t=result.t, position=result.position, reference=result.reference,
+                       tau=result.tau)
+        return row
+
+
+def monte_carlo(scenario: McScenario, n: int, *, seed: int = 0,
+                param_errors: tuple[ParamError, ...] = (),
+                fail: FailCriterion | None = None, trajectories: bool = False,
+                **sweep) -> SweepResult:
+    """Run ``n`` closed-loop cases around ``scenario`` (see :func:`mc_cases`).
+
+    ``sweep`` goes to :func:`ocp.sweep.run_sweep` (``out``, ``workers``, ``scheduler``,
+    ``serial``, ``time_limit_s``, ``resume``, ``progress``). Each row holds the case's inputs
+    (``seed``, ``noise_seed``, ``push_*``, ``plant_*``), ``rms_error_m``, ``max_error_m``,
+    ``final_error_m``, ``solver_failures``, ``end_stop_impacts``, ``steps``, ``stopped_early``
+    and the controller's step times [s].
+    """
+    cases = mc_cases(scenario, n, seed=seed, param_errors=tuple(param_errors))
+    return run_sweep(McCase(scenario=scenario, trajectories=trajectories), cases,
+                     criterion=fail or FailCriterion(), trajectories=trajectories, **sweep)
+
+
+# -- designs against tasks ------------------------------------------------------------------
+def design_cases(*, grid: dict | None = None, ranges: dict | None = None,
+                 samples: int | None = None, targets=((1.0, 0.0),), horizons=(4.0,),
+                 slopes=(0.0,), seed: int = 0) -> list[dict]:
+    """Designs crossed with tasks, one case each.
+
+    Parameters
+    ----------
+    grid : dict of name -> values, optional
+        Every combination of the values of these :data:`PARAM_FIELDS`.
+    ranges : dict of name -> (lo, hi), optional
+        With ``samples``: that many designs drawn uniformly in these ranges (case index
+        ``j`` of the designs from :func:`ocp.sweep.case_rng` ``(seed, j)``).
+    targets : sequence of (x, y)
+        Where each plan ends [m], from rest at the origin.
+    horizons : sequence of float
+        Plan durations [s].
+    slopes : sequence of float
+        Floor slopes [deg] (0: flat).
+
+    Returns
+    -------
+    list of dict
+        ``case_id`` ``"d<design>-t<task>"``, ``p_<name>`` per design parameter,
+        ``target_x``, ``target_y`` [m], ``horizon_s`` [s], ``slope_deg``.
+    """
+    if (grid is None) == (ranges is None):
+        raise ValueError("give either a grid of values or ranges with samples")
+    if ranges is not None:
+        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+            raise ValueError(f"samples={samples!r} must be an integer >= 1 with ranges")
+        for name, (lo, hi) in ranges.items():
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+                raise ValueError(f"range of {name}: ({lo}, {hi}) needs finite lo <= hi")
+        designs = []
+        for j in range(samples):
+            rng = case_rng(seed, j)
+            designs.append({k: float(rng.uniform(lo, hi)) for k, (lo, hi) in ranges.items()})
+    else:
+        names = list(grid)
+        designs = [dict(zip(names, map(float, combo)))
+                   for combo in itertools.product(*(grid[k] for k in names))]
+    for d in designs[:1]:
+        bad = sorted(set(d) - set(PARAM_FIELDS))
+        if bad:
+            raise ValueError(f"unknown parameter(s) {', '.join(bad)}; allowed: "
+                             f"{', '.join(PARAM_FIELDS)}")
+    tasks = list(itertools.product([tuple(map(float, t)) for t in targets],
+                                   map(float, horizons), map(float, slopes)))
+    if not tasks:
+        raise ValueError("no task: give at least one target, horizon and slope")
+    return [{"case_id": f"d{j}-t{k}", **{f"p_{n}": v for n, v in d.items()},
+             "target_x": tx, "target_y": ty, "horizon_s": h, "slope_deg": s}
+            for j, d in enumerate(designs) for k, ((tx, ty), h, s) in enumerate(tasks)]
+
+
+def plan_outcome(plan) -> str:
+    """``feasible``, ``infeasible`` or ``not_converged`` for a :class:`Plan`."""
+    outcome = getattr(plan, "outcome", None)
+    if outcome is None:  # a Plan without ``outcome``: its message says when it is infeasible
+        outcome = "solved" if plan.success else (
+            "infeasible" if plan.message.startswith("infeasible") else "not_converged")
+    return "feasible" if outcome == "solved" else outcome
+
+
+def _plan_failed(row: dict) -> str | None:
+    return None if row.get("outcome") == "feasible" else str(row.get("outcome"))
+
+
+def _solve_takes_params() -> bool:
+    from .planning import Planner
+
+    return "params" in inspect.signature(Planner.solve).parameters
+
+
+@dataclass(frozen=True, kw_only=True)
+class DesignCase:
+    """The case function of a design sweep: one plan (and its replay) per case.
+
+    Every target is planned with one planner per structure (horizon, grid, solver): the floor
+    is the same everywhere, so a roll from rest at ``-target`` to the origin is the roll from
+    the origin to ``target`` moved by ``target``; the rows and arrays are moved back.
+
+    Parameters
+    ----------
+    preset : str
+        The design's base parameters; the case's ``p_<name>`` replace some.
+    intervals : int
+        Shooting intervals of each plan.
+    solver : str
+        One of :data:`ocp.rolling.PLAN_SOLVERS`.
+    no_slip : bool
+        Plan with the friction cone at the nodes.
+    replay : bool
+        Replay feasible plans through cvodes (``replay_miss_m``).
+    trajectories : bool
+        Return ``t``, ``position`` and ``tau``.
+    """
+
+    preset: str = "paper"
+    intervals: int = 40
+    solver: str = "ipopt"
+    no_slip: bool = False
+    replay: bool = True
+    trajectories: bool = False
+    timing_columns = ("solve_time_s",)
+    array_dims = {"t": ("node",), "position": ("node", "xy"), "tau": ("interval", "motor")}
+
+    def planner(self, params: RobotParams, horizon: float, shared: bool):
+        """This process's planner for the structure (or, without shared builds, the design)."""
+        from .planning import RollTask, build_planner, default_substeps
+
+        substeps = default_substeps(params, horizon / self.intervals)
+        task = RollTask(target=(0.0, 0.0), horizon=horizon, intervals=self.intervals,
+                        substeps=substeps, no_slip=self.no_slip)
+        base = RobotParams.preset(self.preset) if shared else params
+        key = ("planner", base, task, self.solver)
+        return worker_cache(key, lambda: build_planner(SphereRobot(base, "quaternion"), task,
+                                                       self.solver))
+
+    def __call__(self, case: dict) -> dict:
+        from .planning import rest_state
+        from .planning import replay as replay_plan
+
+        params = params_with(RobotParams.preset(self.preset),
+                             {k[2:]: v for k, v in case.items() if k.startswith("p_")})
+        shared = _solve_takes_params()
+        target = np.array([case["target_x"], case["target_y"]])
+        planner = self.planner(params, case["horizon_s"], shared)
+        margin = planner.task.rail_margin
+        x0 = rest_state(planner.robot, position=tuple(-target),
+                        rail_range=(params.rail_min + margin, params.rail_max - margin))
+        kwargs = {"params": params} if shared else {}
+        if case["slope_deg"]:
+            from sphererobot.floor import Floor  # the inclined floor, where it exists
+
+            kwargs["floor"] = Floor(slope_deg=case["slope_deg"])
+        plan = planner.solve(x0, **kwargs)
+        r = plan.result
+        outcome = plan_outcome(plan)
+        row = {"outcome": outcome, "solver_status": str(r.status),
+               "iterations": int(r.iterations), "objective": float(r.cost),
+               "solve_time_s": float(r.solve_time_s), "replay_miss_m": math.nan,
+               "replay_deviation_m": math.nan, "replay_stopped": False}
+        if outcome == "feasible" and self.replay:
+            rp = replay_plan(plan, tol=1e-10)
+            row.update(replay_miss_m=rp["miss_to_target_m"],
+                       replay_deviation_m=rp["max_deviation_m"],
+                       replay_stopped=rp["stop_reason"] is not None)
+        u, x = np.asarray(r.u), np.asarray(r.x)
+        peak = float(np.max(np.abs(u))) if u.size else math.nan
+        row.update(peak_torque_nm=peak, torque_use=peak / params.torque_limit,
+                   **_friction_use(planner.robot, params, x, u, kwargs))
+        if self.trajectories:
+            robot = planner.robot
+            pos = x[:, [robot.index("x"), robot.index("y")]] + target
+            row.update(t=np.asarray(r.t), position=pos, tau=u)
+        return row
+
+
+def _friction_use(robot: SphereRobot, params: RobotParams, x: np.ndarray, u: np.ndarray,
+                  kwargs: dict) -> dict:
+    """Largest ``|F_t| / (mu N)`` and smallest normal force [N] at the plan's nodes."""
+    n = u.shape[0]
+    if n == 0:
+        return {"friction_use": math.nan, "min_normal_n": math.nan}
+    fn = robot.contact_force
+    args = [x[:n].T, u.T]
+    if fn.n_in() == 3:  # the model takes its parameters as an input
+        args.append(np.tile(robot.parameter_vector(params, kwargs.get("floor")), (n, 1)).T)
+    elif params != robot.params:
+        fn = SphereRobot(params, robot.orientation).contact_force
+    friction, normal = (np.asarray(v) for v in fn.map(n)(*args))
+    normal = normal.ravel()
+    mu = params.friction_coefficient
+    tangential = np.linalg.norm(friction, axis=0)
+    use = tangential / np.maximum(mu * normal, 1e-12)
+    return {"friction_use": float(np.max(use)), "min_normal_n": float(np.min(normal))}
+
+
+def design_sweep(*, preset: str = "paper", grid: dict | None = None,
+                 ranges: dict | None = None, samples: int | None = None,
+                 targets=((1.0, 0.0),), horizons=(4.0,), slopes=(0.0,), seed: int = 0,
+                 intervals: int = 40, solver: str = "ipopt", no_slip: bool = False,
+                 replay: bool = True, trajectories: bool = False, **sweep) -> SweepResult:
+    """Plan every design of ``grid`` (or a random sample of ``ranges``) for every task.
+
+    See :func:`design_cases` for the cases and :class:`DesignCase` for the rows: ``outcome``
+    (``feasible``, ``infeasible``, ``not_converged``), ``solver_status``, ``iterations``,
+    ``objective``, ``solve_time_s`` [s], ``replay_miss_m`` and ``replay_deviation_m`` [m],
+    ``peak_torque_nm`` [N m], ``torque_use`` (of the limit), ``friction_use`` (largest
+    ``|F_t| / (mu N)``) and ``min_normal_n`` [N]. A case whose plan is not feasible has
+    status ``failed`` with the outcome as its reason. ``sweep`` goes to
+    :func:`ocp.sweep.run_sweep`.
+    """
+    from .planning import PLAN_SOLVERS
+
+    if solver not in PLAN_SOLVERS:
+        raise ValueError(f"solver {solver!r} is not known; allowed: {', '.join(PLAN_SOLVERS)}")
+    RobotParams.preset(preset)
+    cases = design_cases(grid=grid, ranges=ranges, samples=samples, targets=targets,
+                         horizons=horizons, slopes=slopes, seed=seed)
+    if any(c["slope_deg"] for c in cases) and not _solve_takes_params():
+        raise ValueError("slopes need a planner that takes the floor at solve time")
+    fn = DesignCase(preset=preset, intervals=intervals, solver=solver, no_slip=no_slip,
+                    replay=replay, trajectories=trajectories)
+    return run_sweep(fn, cases, criterion=_plan_failed, trajectories=trajectories, **sweep)
