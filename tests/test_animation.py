@@ -7,11 +7,12 @@ import shutil
 import subprocess
 import sys
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 from PIL import Image
 
-from sphererobot.animation import animate, frame_times
+from sphererobot.animation import animate, frame_times, scene
 from sphererobot.cli import run
 from sphererobot.model import SphereRobot
 from sphererobot.params import RobotParams
@@ -102,6 +103,60 @@ def test_animate_euler_plan__writes_gif(tmp_path):
     result = _rolling("euler", duration=0.5)
     out = animate(_traj(result), tmp_path / "euler.gif", fps=8)
     assert Image.open(out).n_frames == 5
+
+
+def test_animate__frames_have_the_size_asked_for(rolling, tmp_path):
+    out = animate(_traj(rolling), tmp_path / "big.gif", fps=4, max_frames=2)
+    assert Image.open(out).size == (720, 720)  # the default
+    out = animate(_traj(rolling), tmp_path / "small.gif", fps=4, max_frames=2, size=360, dpi=60)
+    assert Image.open(out).size == (360, 360)
+    with pytest.raises(ValueError, match="size=50"):
+        animate(_traj(rolling), tmp_path / "tiny.gif", size=50)
+
+
+def test_scene__floor_grid_trail_and_time_label(rolling):
+    traj = _traj(rolling)
+    R = traj.params.radius
+    sc = scene(traj, frame_times(traj.t, fps=10), view="fixed")
+    try:
+        sc.draw(0)
+        label0, trail0 = sc.time_label.get_text(), len(sc.trail.get_data_3d()[0])
+        sc.draw(len(sc.times) - 1)
+        drawn = [line.get_data_3d() for line in sc.grid if len(line.get_data_3d()[0])]
+        assert len(drawn) >= 6  # lines both ways across the floor
+        assert all(np.allclose(z, -R) for _, _, z in drawn)  # on the floor, z = -R
+        starts = {(round(float(x[0]), 9), round(float(y[0]), 9)) for x, y, _ in drawn}
+        assert len(starts) == len(drawn)  # distinct lines, not one drawn many times
+        assert sc.time_label.get_text() != label0 and "1.00 s" in sc.time_label.get_text()
+        xs, ys, zs = sc.trail.get_data_3d()
+        assert len(xs) > trail0 and np.allclose(zs, -R)
+        np.testing.assert_allclose([xs[-1], ys[-1]], rolling.position[-1], atol=1e-9)
+        # A tight box: the window is the motion plus about a radius, not a fixed 3.5 m cube.
+        (x0, x1), (z0, z1) = sc.ax.get_xlim(), sc.ax.get_zlim()
+        assert z0 == pytest.approx(-R) and z1 <= 1.2 * R
+        assert x1 - x0 <= np.ptp(rolling.position[:, 0]) + 2.5 * R + 1e-9
+        assert len(sc.ax.get_xticks()) <= 6
+        # The legend is the figure's, below the axes, not on them.
+        assert sc.ax.get_legend() is None and len(sc.fig.legends) == 1
+    finally:
+        plt.close(sc.fig)
+
+
+def test_scene__masses_that_meet_share_one_label_and_differ_in_size():
+    robot = SphereRobot(RobotParams.paper(), "quaternion")
+    # Figure 4's start: mass 1 on the shell, masses 2-4 together at the centre.
+    x0 = robot.state_from_euler([0.0, np.pi / 2, np.pi / 2, 0, 0, 1.0, 0, 0, 0], [0] * 7)
+    res = simulate(robot, x0, "hold", np.linspace(0.0, 0.2, 3))
+    sc = scene(_traj(res), res.t, view="fixed")
+    try:
+        sc.draw(0)
+        texts = sorted(t.get_text() for t in sc.mass_labels if t.get_text())
+        assert texts == ["1", "2,3,4"]
+        sizes = [d.get_markersize() for d in sc.mass_dots]
+        assert sizes == sorted(sizes, reverse=True) and len(set(sizes)) == 4
+        assert len({d.get_marker() for d in sc.mass_dots}) == 4
+    finally:
+        plt.close(sc.fig)
 
 
 def _traj(result) -> Trajectory:
