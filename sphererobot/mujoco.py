@@ -49,6 +49,8 @@ log = logging.getLogger(__name__)
 
 #: Rail speed at a rail end above which a mass arriving there counts as an impact [m/s].
 IMPACT_SPEED = 1e-4
+#: Interval at which the slip is sampled [s] (MuJoCo runs that long between Python calls).
+SAMPLE_PERIOD = 1e-3
 
 
 def load_mujoco():
@@ -92,7 +94,7 @@ class MujocoOptions:
     """
 
     friction: float | None = None  # mu [-]
-    timestep: float = 1e-4  # [s]
+    timestep: float = 2e-4  # [s]
     contact_timeconst: float = 5e-4  # [s]
     slope_deg: float = 0.0  # [deg]
     heading_deg: float = 0.0  # [deg]
@@ -323,6 +325,20 @@ class MujocoPlant:
             self._height = float(d.qpos[2])
         return self._height
 
+    def _count_impacts(self) -> None:
+        at_stop = self._at_stop()
+        # A mass resting on a soft stop wanders across the rail end; only an arrival at speed
+        # is an impact.
+        entering = at_stop & ~self._was_at_stop & (np.abs(self.data.qvel[6:10]) > IMPACT_SPEED)
+        self.impacts += int(np.sum(entering))
+        self._was_at_stop = at_stop
+
+    def _record_slip(self, duration: float) -> float:
+        slip = self.slip_speed()
+        if slip > self.options.slip_tolerance:
+            self.slip_time += duration
+        return slip
+
     def _at_stop(self) -> np.ndarray:
         d = self.data.qpos[7:11]
         return (d > self.params.rail_max) | (d < self.params.rail_min)
@@ -359,22 +375,31 @@ class MujocoPlant:
         d.xfrc_applied[self._shell, 0:2] = force
         h = self.options.timestep
         n = int(math.floor(dt / h + 1e-9))
-        steps = [h] * n + ([dt - n * h] if dt - n * h > 1e-12 else [])
-        worst = 0.0
-        for hk in steps:
-            m.opt.timestep = hk
+        chunk = max(1, int(round(SAMPLE_PERIOD / h)))
+        p = self.params
+        worst, done = 0.0, 0
+        while done < n:
+            k = min(chunk, n - done)
+            # Far from every rail end (by what the masses can travel in the chunk, twice)
+            # MuJoCo runs the chunk on its own; near one, step by step to see the impact.
+            qd, vd = d.qpos[7:11], d.qvel[6:10]
+            room = np.minimum(p.rail_max - qd, qd - p.rail_min)
+            if np.all(room > 2 * k * h * np.abs(vd) + 1e-6):
+                mj.mj_step(m, d, k)
+                self._was_at_stop = self._at_stop()
+            else:
+                k = 1
+                mj.mj_step(m, d)
+                self._count_impacts()
+            done += k
+            worst = max(worst, self._record_slip(k * h))
+        rest = dt - n * h
+        if rest > 1e-12:
+            m.opt.timestep = rest
             mj.mj_step(m, d)
-            slip = self.slip_speed()
-            if slip > self.options.slip_tolerance:
-                self.slip_time += hk
-            worst = max(worst, slip)
-            at_stop = self._at_stop()
-            # A mass resting on a soft stop wanders across the rail end; only an arrival at
-            # speed is an impact.
-            entering = at_stop & ~self._was_at_stop & (np.abs(d.qvel[6:10]) > IMPACT_SPEED)
-            self.impacts += int(np.sum(entering))
-            self._was_at_stop = at_stop
-        m.opt.timestep = h
+            m.opt.timestep = h
+            self._count_impacts()
+            worst = max(worst, self._record_slip(rest))
         d.xfrc_applied[self._shell, 0:2] = 0.0
         self.last_slip_speed = worst
         self.max_slip_speed = max(self.max_slip_speed, worst)
