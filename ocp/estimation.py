@@ -25,7 +25,6 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import scipy.linalg
 
 from .compile import compile_function
 
@@ -67,29 +66,88 @@ class Measurement:
         object.__setattr__(self, "std", std)
 
 
+class _Fast:
+    """A Function evaluated through CasADi's buffer interface (microseconds, not tens of).
+
+    Not thread-safe: the outputs live in buffers of this object (copied on return).
+    """
+
+    def __init__(self, fn: ca.Function) -> None:
+        self.fn = fn
+        self._buf, self._eval = fn.buffer()
+        self._out = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self._shape = [fn.size_out(i) for i in range(fn.n_out())]
+        for i, o in enumerate(self._out):
+            self._buf.set_res(i, memoryview(o))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        keep = [np.ascontiguousarray(a, dtype=float).ravel() for a in args]
+        for i, a in enumerate(keep):
+            self._buf.set_arg(i, memoryview(a))
+        self._eval()
+        return [o.reshape(sh, order="F") if sh[1] > 1 else o.copy()
+                for o, sh in zip(self._out, self._shape)]
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class EstimationModel:
-    """The compiled pieces both estimators evaluate (see :func:`build_estimation_model`)."""
+    """The compiled pieces both estimators evaluate (see :func:`build_estimation_model`).
+
+    ``linearize(x, u, dt) -> (xf, A)``: the RK4 step and the error-state transition matrix;
+    ``observe(x, u) -> (y, H)``: every measurement stacked and its error-state Jacobian;
+    ``plus(x, dx)`` and ``minus(x1, x0)``; ``ekf_step(x, P, u, dt, y, mask, Qc) -> (x, P,
+    nis)``: one prediction and correction of the filter in one compiled call. All outputs
+    dense.
+    """
 
     nx: int
     ndx: int
     nu: int
-    linearize: ca.Function  # (x, u, dt) -> (xf, A)
-    observe: ca.Function  # (x, u) -> (y, H), every measurement stacked
-    plus: ca.Function  # (x, dx) -> xp
-    minus: ca.Function  # (x1, x0) -> dx
+    linearize: ca.Function
+    observe: ca.Function
+    ekf_step: ca.Function
+    plus: ca.Function
+    minus: ca.Function
     rows: dict  # measurement name -> slice of the stacked outputs
     std: np.ndarray  # stacked noise standard deviations
+    transition: str = "taylor"
+
+    def __post_init__(self) -> None:
+        for name in ("linearize", "observe", "plus", "minus", "ekf_step"):
+            object.__setattr__(self, f"_{name}", _Fast(getattr(self, name)))
+
+    def step(self, x, u, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """The predicted state and the error-state transition matrix over ``dt`` [s]."""
+        xf, a = self._linearize(x, u, dt)  # type: ignore[attr-defined]
+        return xf, a.copy()
+
+    def measure(self, x, u) -> tuple[np.ndarray, np.ndarray]:
+        """Every measurement's prediction (stacked) and its error-state Jacobian."""
+        y, h = self._observe(x, u)  # type: ignore[attr-defined]
+        return y, h.copy()
+
+    def add(self, x, dx) -> np.ndarray:
+        """``plus(x, dx)`` as a numpy vector."""
+        return self._plus(x, dx)[0]  # type: ignore[attr-defined]
+
+    def diff(self, x1, x0) -> np.ndarray:
+        """``minus(x1, x0)`` as a numpy vector."""
+        return self._minus(x1, x0)[0]  # type: ignore[attr-defined]
 
     def select(self, names: Sequence[str]) -> np.ndarray:
         """Row indices of the named measurements in the stacked outputs."""
+        key = tuple(names)
+        cache = self.__dict__.setdefault("_select_cache", {})
+        if key in cache:
+            return cache[key]
         idx = []
         for n in names:
             if n not in self.rows:
                 raise ValueError(f"no measurement {n!r}; known: {', '.join(self.rows)}")
             s = self.rows[n]
             idx.extend(range(s.start, s.stop))
-        return np.asarray(idx, dtype=int)
+        cache[key] = np.asarray(idx, dtype=int)
+        return cache[key]
 
 
 def _rk4(f, x, u, dt, substeps: int):
@@ -106,7 +164,7 @@ def _rk4(f, x, u, dt, substeps: int):
 def build_estimation_model(model, measurements: Sequence[Measurement], *, plus=None,
                            minus=None, ndx: int | None = None, substeps: int = 1,
                            params=None, compiled: bool = True,
-                           name: str = "est") -> EstimationModel:
+                           transition: str = "taylor", name: str = "est") -> EstimationModel:
     """Build the step, the measurements and their error-state Jacobians once.
 
     Parameters
@@ -124,6 +182,12 @@ def build_estimation_model(model, measurements: Sequence[Measurement], *, plus=N
         The parameter vector of a model with ``f(x, u, p)`` (default ``model.p_default``).
     compiled : bool
         Compile the Functions to C (:func:`ocp.compile.compile_function`).
+    transition : {"taylor", "exact"}
+        The error-state transition matrix of a step: ``"taylor"``, ``I + M + M^2 / 2`` with
+        ``M = J dt`` and ``J`` the continuous error-state Jacobian at the step's start (the
+        usual EKF discretisation; exact where ``J^3 = 0``, as on a double integrator; on the
+        robot several times cheaper than the alternative); ``"exact"``, the derivative of the
+        whole RK4 step with its sub-steps.
     name : str
         Prefix of the Functions' names (the compile cache's key includes the code anyway).
     """
@@ -135,6 +199,8 @@ def build_estimation_model(model, measurements: Sequence[Measurement], *, plus=N
         raise ValueError(f"measurement names {names} must be distinct")
     if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
         raise ValueError(f"substeps={substeps!r} must be an integer >= 1")
+    if transition not in ("taylor", "exact"):
+        raise ValueError(f"transition={transition!r} is not allowed; choose taylor or exact")
     if (plus is None) != (minus is None):
         raise ValueError("give both plus and minus, or neither")
     xs = ca.SX.sym("x", nx)
@@ -160,9 +226,21 @@ def build_estimation_model(model, measurements: Sequence[Measurement], *, plus=N
     zero = ca.DM.zeros(ndx)
     xp = plus(xs, dx)
     xf = _rk4(f, xs, u, dt, substeps)
-    err = minus(_rk4(f, xp, u, dt, substeps), xf)
-    a = ca.substitute(ca.jacobian(err, dx), dx, zero)
-    lin = ca.Function(f"{name}_linearize", [xs, u, dt], [xf, a], ["x", "u", "dt"], ["xf", "A"])
+    if transition == "exact":
+        err = minus(_rk4(f, xp, u, dt, substeps), xf)
+        a = ca.substitute(ca.jacobian(err, dx), dx, zero)
+    else:
+        # d/dt minus(x, x_hat) along the flow is d/de minus(x + e f(x), x_hat + e f(x_hat)) at
+        # e = 0; its Jacobian in dx at dx = 0 is the continuous error-state Jacobian.
+        eps = ca.SX.sym("eps")
+        moved = minus(xp + eps * f(xp, u), xs + eps * f(xs, u))
+        rate = ca.substitute(ca.jacobian(moved, eps), eps, 0)
+        m = ca.substitute(ca.jacobian(rate, dx), dx, zero) * dt
+        # exp(M) to second order, I + M + M^2 / 2, with the sparse M: its error in the
+        # covariance, O(dt^3) a step, is far below the process noise added.
+        a = ca.DM.eye(ndx) + m + ca.mtimes(m, m) / 2
+    lin = ca.Function(f"{name}_linearize", [xs, u, dt], [xf, ca.densify(a)], ["x", "u", "dt"],
+                      ["xf", "A"])
     ys, hs, rows, std, start = [], [], {}, [], 0
     for m in measurements:
         y = m.h(xp) if m.h.n_in() == 1 else m.h(xp, u)
@@ -171,17 +249,51 @@ def build_estimation_model(model, measurements: Sequence[Measurement], *, plus=N
         rows[m.name] = slice(start, start + y.shape[0])
         start += y.shape[0]
         std.append(m.std)
-    obs = ca.Function(f"{name}_observe", [xs, u], [ca.vertcat(*ys), ca.vertcat(*hs)],
+    obs = ca.Function(f"{name}_observe", [xs, u],
+                      [ca.densify(ca.vertcat(*ys)), ca.densify(ca.vertcat(*hs))],
                       ["x", "u"], ["y", "H"])
+    ekf = _ekf_step_function(lin, obs, plus, nx, ndx, nu, f"{name}_ekf_step")
     if compiled:
         lin = compile_function(lin, jacobian=False)
         obs = compile_function(obs, jacobian=False)
-    return EstimationModel(nx=nx, ndx=ndx, nu=nu, linearize=lin, observe=obs, plus=plus,
-                           minus=minus, rows=rows, std=np.concatenate(std))
+        ekf = compile_function(ekf, jacobian=False)
+    return EstimationModel(nx=nx, ndx=ndx, nu=nu, linearize=lin, observe=obs, ekf_step=ekf,
+                           plus=plus,
+                           minus=minus, rows=rows, std=np.concatenate(std),
+                           transition=transition)
 
 
-def _vec(dm) -> np.ndarray:
-    return np.asarray(dm, dtype=float).ravel()
+def _ekf_step_function(lin, obs, plus, nx: int, ndx: int, nu: int, name: str) -> ca.Function:
+    """Prediction and correction in one Function, for the filter's inner loop.
+
+    A reading that is absent has ``mask = 0``: its row of ``H`` and its innovation are set to
+    zero, which removes it exactly, so one Function serves every combination of sensors.
+    """
+    ny = obs.size1_out(0)
+    x, u, dt = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("dt")
+    P = ca.SX.sym("P", ndx, ndx)
+    y, mask, r = ca.SX.sym("y", ny), ca.SX.sym("mask", ny), ca.SX.sym("r", ny)
+    qc = ca.SX.sym("qc", ndx, ndx)
+    xf, a = lin(x, u, dt)
+    pp = ca.mtimes([a, P, a.T]) + qc * dt
+    yh, h = obs(xf, u)
+    # One reading at a time (the noise is independent): the same update as the batch one,
+    # for a quarter of the operations of solving with S.
+    dx = ca.SX.zeros(ndx)
+    pn, nis = pp, 0
+    for i in range(ny):
+        hi = mask[i] * h[i, :]
+        ph = ca.mtimes(pn, hi.T)
+        si = ca.mtimes(hi, ph) + r[i]
+        e = mask[i] * (y[i] - yh[i]) - ca.mtimes(hi, dx)
+        k = ph / si
+        dx = dx + k * e
+        pn = pn - ca.mtimes(k, ph.T)
+        nis = nis + e * e / si
+    xn = plus(xf, dx)
+    pn = 0.5 * (pn + pn.T)
+    return ca.Function(name, [x, P, u, dt, y, mask, r, qc], [xn, ca.densify(pn), nis],
+                       ["x", "P", "u", "dt", "y", "mask", "r", "qc"], ["xn", "Pn", "nis"])
 
 
 def _check_cov(name: str, value, n: int) -> np.ndarray:
@@ -219,12 +331,11 @@ class ExtendedKalmanFilter:
         self.P = _check_cov("P0", P0, model.ndx)
         self.Qc = _check_cov("process_noise", process_noise, model.ndx)
         self._R = model.std**2
+        self.nis = 0.0
 
     def predict(self, u, dt: float) -> None:
         """Advance the estimate by ``dt`` [s] with the control ``u`` held."""
-        xf, a = self.model.linearize(self.x, u, dt)
-        a = np.asarray(a, dtype=float)
-        self.x = _vec(xf)
+        self.x, a = self.model.step(self.x, u, dt)
         self.P = a @ self.P @ a.T + self.Qc * dt
 
     def update(self, y: Mapping[str, np.ndarray], u) -> float:
@@ -239,23 +350,37 @@ class ExtendedKalmanFilter:
         yv = np.concatenate([np.asarray(y[n], dtype=float).ravel() for n in y])
         if yv.size != idx.size:
             raise ValueError(f"readings have {yv.size} values, the measurements {idx.size}")
-        yh, h = self.model.observe(self.x, u)
-        h = np.asarray(h, dtype=float)[idx]
-        innov = yv - _vec(yh)[idx]
+        yh, h = self.model.measure(self.x, u)
+        h = h[idx]
+        innov = yv - yh[idx]
         r = self._R[idx]
         ph = self.P @ h.T
-        s = h @ ph + np.diag(r)
-        cho = scipy.linalg.cho_factor(s)
-        gain = scipy.linalg.cho_solve(cho, ph.T).T
-        self.x = _vec(self.model.plus(self.x, gain @ innov))
-        ikh = np.eye(self.model.ndx) - gain @ h
-        self.P = ikh @ self.P @ ikh.T + (gain * r) @ gain.T  # Joseph form: stays symmetric PD
-        return float(innov @ scipy.linalg.cho_solve(cho, innov))
+        s = h @ ph
+        s.flat[::s.shape[0] + 1] += r
+        sol = np.linalg.solve(s, np.column_stack([ph.T, innov]))
+        gain = sol[:, :-1].T
+        self.x = self.model.add(self.x, gain @ innov)
+        p = self.P - gain @ ph.T
+        self.P = 0.5 * (p + p.T)
+        return float(innov @ sol[:, -1])
 
     def step(self, u, dt: float, y: Mapping[str, np.ndarray]) -> np.ndarray:
-        """Predict over ``dt`` with ``u``, then correct with the readings at the end."""
-        self.predict(u, dt)
-        self.update(y, u)
+        """Predict over ``dt`` with ``u``, then correct with the readings at the end.
+
+        The same as :meth:`predict` then :meth:`update`, in one compiled call.
+        """
+        m = self.model
+        yv = np.zeros(m.std.size)
+        mask = np.zeros(m.std.size)
+        for name, v in y.items():
+            if name not in m.rows:
+                raise ValueError(f"no measurement {name!r}; known: {', '.join(m.rows)}")
+            sl = m.rows[name]
+            yv[sl] = v
+            mask[sl] = 1.0
+        x, P, nis = m._ekf_step(self.x, self.P, u, dt, yv, mask, self._R,  # type: ignore
+                                self.Qc)
+        self.x, self.P, self.nis = x, P.copy(), float(nis[0])
         return self.x
 
 
@@ -267,8 +392,8 @@ class MovingHorizonEstimator:
     EKF that follows the window's tail), the process noise on every interval weighted by
     ``(Q_c dt)^-1`` and the measurement residuals weighted by ``R^-1``. It is solved by a few
     Gauss-Newton iterations on the error state, warm-started from the previous window (the
-    new node predicted by the step). The normal equations are block tridiagonal and solved as
-    one banded Cholesky factorisation.
+    new node predicted by the step). The normal equations are block tridiagonal and solved by
+    block elimination (a backward Riccati-like sweep), in time linear in the window.
 
     Parameters
     ----------
@@ -296,7 +421,8 @@ class MovingHorizonEstimator:
         self._ys: list[dict] = []
         self._w = 1.0 / model.std**2
         self.cost = 0.0
-        self._hess: np.ndarray | None = None
+        self._last_cov: np.ndarray | None = None
+        self._wq_cache: dict = {}
 
     @property
     def x(self) -> np.ndarray:
@@ -306,8 +432,8 @@ class MovingHorizonEstimator:
     def add(self, u, dt: float, y: Mapping[str, np.ndarray]) -> None:
         """Append one interval: control ``u`` over ``dt`` [s], then the readings ``y``."""
         u = np.asarray(u, dtype=float).ravel()
-        xf, _ = self.model.linearize(self._xs[-1], u, dt)
-        self._xs.append(_vec(xf))
+        xf, _ = self.model.step(self._xs[-1], u, dt)
+        self._xs.append(xf)
         self._us.append(u)
         self._dts.append(float(dt))
         self._ys.append({k: np.asarray(v, dtype=float).ravel() for k, v in y.items()})
@@ -325,45 +451,49 @@ class MovingHorizonEstimator:
         m, D = self.model, self.model.ndx
         n = len(self._xs)
         for _ in range(self.iterations):
-            hess = np.zeros((n * D, n * D))
-            grad = np.zeros(n * D)
+            # The normal equations' diagonal blocks, the blocks right of them, the gradient.
+            diag = [np.zeros((D, D)) for _ in range(n)]
+            upper = [np.zeros((D, D)) for _ in range(n - 1)]
+            grad = [np.zeros(D) for _ in range(n)]
             prior = self._arrival
             w0 = np.linalg.inv(prior.P)
-            r0 = _vec(m.minus(self._xs[0], prior.x))
-            hess[:D, :D] += w0
-            grad[:D] += w0 @ r0
+            r0 = m.diff(self._xs[0], prior.x)
+            diag[0] += w0
+            grad[0] += w0 @ r0
             cost = r0 @ w0 @ r0
             for k in range(n - 1):
                 u, dt = self._us[k], self._dts[k]
-                xf, a = m.linearize(self._xs[k], u, dt)
-                a = np.asarray(a, dtype=float)
-                e = _vec(m.minus(self._xs[k + 1], xf))
-                wq = np.linalg.inv(self.Qc * dt)
-                i, j = slice(k * D, (k + 1) * D), slice((k + 1) * D, (k + 2) * D)
+                xf, a = m.step(self._xs[k], u, dt)
+                e = m.diff(self._xs[k + 1], xf)
+                wq = self._wq(dt)
                 wa = wq @ a
-                hess[i, i] += a.T @ wa
-                hess[i, j] -= wa.T
-                hess[j, i] -= wa
-                hess[j, j] += wq
-                grad[i] -= wa.T @ e
-                grad[j] += wq @ e
+                diag[k] += a.T @ wa
+                upper[k] -= wa.T
+                diag[k + 1] += wq
+                grad[k] -= wa.T @ e
+                grad[k + 1] += wq @ e
                 cost += e @ wq @ e
                 y = self._ys[k]
                 if y:
                     idx = m.select(list(y))
                     yv = np.concatenate([y[nm] for nm in y])
-                    yh, h = m.observe(self._xs[k + 1], u)
-                    h = np.asarray(h, dtype=float)[idx]
-                    res = _vec(yh)[idx] - yv
+                    yh, h = m.measure(self._xs[k + 1], u)
+                    h = h[idx]
+                    res = yh[idx] - yv
                     wr = self._w[idx]
-                    hess[j, j] += (h.T * wr) @ h
-                    grad[j] += h.T @ (wr * res)
+                    diag[k + 1] += (h.T * wr) @ h
+                    grad[k + 1] += h.T @ (wr * res)
                     cost += res @ (wr * res)
-            step = _solve_banded_spd(hess, -grad, D)
-            self._xs = [_vec(m.plus(self._xs[k], step[k * D:(k + 1) * D])) for k in range(n)]
+            step, self._last_cov = _solve_block_tridiagonal(diag, upper, [-g for g in grad])
+            self._xs = [m.add(self._xs[k], step[k]) for k in range(n)]
             self.cost = 0.5 * float(cost)
-            self._hess = hess
         return self._xs[-1]
+
+    def _wq(self, dt: float) -> np.ndarray:
+        key = round(dt, 12)
+        if key not in self._wq_cache:
+            self._wq_cache[key] = np.linalg.inv(self.Qc * dt)
+        return self._wq_cache[key]
 
     def step(self, u, dt: float, y: Mapping[str, np.ndarray]) -> np.ndarray:
         """:meth:`add` then :meth:`solve`."""
@@ -373,23 +503,29 @@ class MovingHorizonEstimator:
     def covariance(self) -> np.ndarray:
         """Covariance of the newest node's error: its block of the inverse Gauss-Newton
         Hessian of the last iteration (``P0`` before the first :meth:`solve`)."""
-        if self._hess is None:
+        if self._last_cov is None:
             return self._arrival.P.copy()
-        D = self.model.ndx
-        n = self._hess.shape[0]
-        e = np.zeros((n, D))
-        e[-D:] = np.eye(D)
-        return _solve_banded_spd(self._hess, e, D)[-D:]
+        return self._last_cov.copy()
 
 
-def _solve_banded_spd(hess: np.ndarray, rhs: np.ndarray, block: int) -> np.ndarray:
-    """Solve a symmetric positive definite system of bandwidth ``2 block - 1``."""
-    n = hess.shape[0]
-    bw = 2 * block - 1
-    ab = np.zeros((bw + 1, n))
-    for d in range(bw + 1):
-        ab[bw - d, d:] = np.diagonal(hess, d)
-    return scipy.linalg.solveh_banded(ab, rhs)
+def _solve_block_tridiagonal(diag, upper, rhs):
+    """Solve a symmetric positive definite block-tridiagonal system by block elimination.
+
+    Returns the solution blocks and the inverse of the last Schur complement, which is the
+    last diagonal block of the matrix's inverse (the newest node's covariance).
+    """
+    n = len(diag)
+    schur, g = [diag[0]], [rhs[0]]
+    for k in range(n - 1):
+        lk = np.linalg.solve(schur[k], upper[k]).T  # B_k^T S_k^-1
+        schur.append(diag[k + 1] - lk @ upper[k])
+        g.append(rhs[k + 1] - lk @ g[k])
+    x = [None] * n
+    x[-1] = np.linalg.solve(schur[-1], g[-1])
+    for k in range(n - 2, -1, -1):
+        x[k] = np.linalg.solve(schur[k], g[k] - upper[k] @ x[k + 1])
+    cov = np.linalg.inv(schur[-1])
+    return x, 0.5 * (cov + cov.T)
 
 
 def nees(error: np.ndarray, covariance: np.ndarray) -> float:
