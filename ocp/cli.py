@@ -1,4 +1,8 @@
-"""The ``sphererobot`` console script: the model's commands plus planning and MPC."""
+"""The ``sphererobot`` console script: the model's commands plus planning and MPC.
+
+The composition root: it adds this layer's commands to the model's parser and its signal
+handling (:mod:`ocp.interrupt`), so SIGINT and SIGTERM end a run with its files written.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +10,8 @@ import sys
 from collections.abc import Sequence
 
 from sphererobot.cli import run
+
+from . import interrupt
 
 __all__ = ["main"]
 
@@ -20,4 +26,8 @@ def commands() -> list:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Entry point of ``sphererobot``."""
-    sys.exit(run(argv, extra=commands()))
+    sys.exit(run(argv, extra=commands(), guard=interrupt))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,18 +1,32 @@
 """``sphererobot plan``: plan the four motor torques for a rest-to-rest roll and plot it.
 
-Writes ``plan.json`` (:meth:`~ocp.rolling.planning.Plan.to_json`), ``plan.npz`` (the
-:class:`~ocp.result.OcpResult`) and ``plan.png``. A failed solve says why on one line, still
-writes what it has, and exits with code 1; bad flags exit with code 2.
+A thin parser over :func:`ocp.rolling.runs.plan_roll` and :func:`~ocp.rolling.runs.save_plan`.
+Writes ``plan.json`` (:meth:`~ocp.rolling.planning.Plan.to_json` and ``stop_reason``),
+``plan.npz`` (the :class:`~ocp.result.OcpResult`) and ``plan.png``. A failed solve says why on
+one line, still writes what it has, and exits with code 1; bad flags exit with code 2 before
+any work; Ctrl-C (SIGTERM) during the solve writes the solver's last iterate, marked not
+converged, and exits with 130 (143).
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
+import math
 import sys
+import time
 from pathlib import Path
 
-from sphererobot.cli import add_common, choice, floats, positive, positive_int, write_json
+from sphererobot.cli import (
+    LIMITS,
+    CliError,
+    add_common,
+    choice,
+    floats,
+    inputs,
+    mute,
+    positive,
+    positive_int,
+)
 
 __all__ = ["add_plan", "run_plan"]
 
@@ -26,97 +40,121 @@ DEFAULT_HORIZON = 4.0  # [s]
 
 def add_plan(sub) -> None:
     """Register ``sphererobot plan``."""
+    L = LIMITS
     p = sub.add_parser(
         "plan", help="plan motor torques for a rest-to-rest roll to a target",
         description="Plan the four motor torques that roll the robot from rest at the origin "
                     "to rest at --to, in a given time or in minimum time, with every mass "
                     "inside its rail range and |tau_i| <= the torque limit. The quaternion "
                     "state form is used (the Euler form is singular at the rest pose).")
-    p.add_argument("--to", required=True, type=floats(2, "--to"), metavar="X,Y",
-                   help="target of the centre [m]")
+    p.add_argument("--to", required=True, type=floats(2, "--to", limit=L["coordinate_m"]),
+                   metavar="X,Y", help=f"target of the centre [m], each within "
+                                       f"+-{L['coordinate_m']:g}")
     timing = p.add_mutually_exclusive_group()
-    timing.add_argument("--horizon", type=positive("--horizon"), metavar="T",
-                        help=f"duration [s] (default {DEFAULT_HORIZON:g})")
+    timing.add_argument("--horizon", type=positive("--horizon", L["plan_horizon_s"]),
+                        metavar="T", help=f"duration [s] (default {DEFAULT_HORIZON:g}, at most "
+                                          f"{L['plan_horizon_s']:g})")
     timing.add_argument("--minimum-time", action="store_true",
                         help="minimise the duration instead of fixing it")
-    p.add_argument("--intervals", type=positive_int("--intervals"), default=40, metavar="N",
-                   help="shooting intervals (default 40)")
-    p.add_argument("--substeps", type=positive_int("--substeps"), default=None, metavar="K",
+    p.add_argument("--intervals", type=positive_int("--intervals", L["intervals"]), default=40,
+                   metavar="N", help=f"shooting intervals (default 40, limit {L['intervals']})")
+    p.add_argument("--substeps", type=positive_int("--substeps", L["substeps"]), default=None,
+                   metavar="K",
                    help="RK4 sub-steps per interval (default: a quarter of the robot's time "
-                        "scale sqrt(R/g) or finer, at least 2; 2 for the paper preset)")
-    p.add_argument("--through", type=floats(2, "--through"), action="append", default=[],
-                   metavar="X,Y", help="a waypoint of the centre [m]; repeat for more")
+                        "scale sqrt(R/g) or finer, at least 2; 2 for the paper preset; "
+                        f"N x K at most {L['rk4_steps']})")
+    p.add_argument("--through", type=floats(2, "--through", limit=L["coordinate_m"]),
+                   action="append", default=[], metavar="X,Y",
+                   help=f"a waypoint of the centre [m]; repeat for more (up to "
+                        f"{L['waypoints']})")
     add_common(p)
     p.add_argument("--solver", type=choice("solver", SOLVER_CHOICES), default="ipopt",
-                   help="solver set-up (default: ipopt, Gauss-Newton with a compiled step)")
+                   metavar="{" + ",".join(SOLVER_CHOICES) + "}",
+                   help="ipopt (default): Gauss-Newton with a compiled step; sqp-hpipm: SQP "
+                        "with HPIPM (no --minimum-time); fatrop, ipopt-exact: exact Hessians")
     p.add_argument("--no-slip", action="store_true",
                    help="require |F_t| <= mu N and N > 0 at the nodes")
     p.add_argument("--rail-range", type=floats(2, "--rail-range"), metavar="LO,HI",
                    help="planning range of the masses along their rails [m] "
-                        "(default: the preset's rail range)")
+                        "(default: the preset's rail range, see --preset)")
     p.add_argument("--torque-limit", type=positive("--torque-limit"), metavar="T",
-                   help="|tau_i| bound [N m] (default: the preset's)")
+                   help="|tau_i| bound [N m] (default: the preset's, see --preset)")
     p.add_argument("--verify", action="store_true",
                    help="replay the torques through a cvodes simulation and report the miss")
     p.set_defaults(run=run_plan)
 
 
-def _task(args, params):
-    from .rolling.planning import RollTask
+def _check_points(args) -> None:
+    """Refuse waypoints a plan cannot use: too many, or one on top of the point before it or
+    on the target (the message says which, instead of blaming the number of intervals)."""
+    if len(args.through) > LIMITS["waypoints"]:
+        raise CliError(f"{len(args.through)} --through waypoints; the limit is "
+                       f"{LIMITS['waypoints']}")
+    previous, name = (0.0, 0.0), "the start (0,0)"
+    for w in args.through:
+        if math.dist(w, previous) < 1e-9:
+            raise CliError(f"--through {w[0]:g},{w[1]:g} is on {name}; waypoints must differ "
+                           "from the point before them")
+        previous, name = tuple(w), f"the waypoint {w[0]:g},{w[1]:g}"
+    if args.through and math.dist(args.to, previous) < 1e-9:
+        raise CliError(f"--to {args.to[0]:g},{args.to[1]:g} is on {name}; the target must "
+                       "differ from the last waypoint")
+    if len(args.through) >= args.intervals - 1:
+        raise CliError(f"{len(args.through)} waypoints need more than --intervals "
+                       f"{args.intervals} (at least {len(args.through) + 2})")
 
+
+def _task(args, params):
+    from .rolling.planning import RollTask, default_substeps
+
+    _check_points(args)
     if args.rail_range is not None:
         lo, hi = args.rail_range
         if not params.rail_min <= lo < hi <= params.rail_max:
-            raise ValueError(f"--rail-range {lo:g},{hi:g} must satisfy rail_min={params.rail_min:g}"
-                             f" <= LO < HI <= rail_max={params.rail_max:g} m")
+            raise CliError(f"--rail-range {lo:g},{hi:g} must satisfy rail_min={params.rail_min:g}"
+                           f" <= LO < HI <= rail_max={params.rail_max:g} m ({args.preset} "
+                           "preset)")
+    horizon = args.horizon or DEFAULT_HORIZON
+    substeps = args.substeps or default_substeps(params, horizon / args.intervals)
+    if args.intervals * substeps > LIMITS["rk4_steps"]:
+        raise CliError(f"--intervals {args.intervals} x {substeps} RK4 sub-steps "
+                       f"(--horizon {horizon:g} s) is {args.intervals * substeps} steps; the "
+                       f"limit is {LIMITS['rk4_steps']}: use fewer intervals or a shorter "
+                       "horizon")
     return RollTask(
-        target=tuple(args.to), horizon=args.horizon or DEFAULT_HORIZON,
+        target=tuple(args.to), horizon=horizon,
         minimum_time=args.minimum_time, intervals=args.intervals, substeps=args.substeps,
         waypoints=tuple(tuple(w) for w in args.through),
         rail_range=tuple(args.rail_range) if args.rail_range is not None else None,
         torque_limit=args.torque_limit, no_slip=args.no_slip)
 
 
-def _verify(plan) -> dict:
-    from .rolling.planning import replay
-
-    try:
-        return replay(plan)
-    except RuntimeError as exc:
-        # cvodes can give up on the torques of a failed plan; say so instead of a traceback.
-        if plan.success:
-            raise
-        return {"error": " ".join(str(exc).split())}
-
-
 def run_plan(args) -> int:
-    import time
-
     from sphererobot import RobotParams, SphereRobot
 
     from .rolling.planning import build_planner
-    from .rolling.plots import save_plan_figure
+    from .rolling.runs import plan_roll, save_plan
 
-    params = RobotParams.preset(args.preset)
-    task = _task(args, params)
-    robot = SphereRobot(params, "quaternion")
-    start = time.perf_counter()
-    planner = build_planner(robot, task, args.solver)
-    build_s = time.perf_counter() - start
-    plan = planner.solve()
-    if args.verify:
-        plan = dataclasses.replace(plan, verify=_verify(plan))
-
+    guard = args.guard
+    with inputs():  # building checks the task against the robot (rail margins, waypoints)
+        params = RobotParams.preset(args.preset)
+        task = _task(args, params)
+        robot = SphereRobot(params, "quaternion")
+        start = time.perf_counter()
+        planner = build_planner(robot, task, args.solver)
+        build_s = time.perf_counter() - start
+    # A failed solve is this command's own error line below: the library's warnings about
+    # it would say the same twice.
+    mute("ocp.solvers", "ocp.rolling.planning")
+    print(f"built the planner in {build_s:.2g} s; solving (Ctrl-C stops the solve and writes "
+          "its last iterate)", file=sys.stderr, flush=True)
+    plan, stop = plan_roll(planner, verify=args.verify)
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    data = plan.to_json() | {"solver": args.solver, "preset": args.preset,
-                             "build_time_s": build_s}
-    write_json(out / "plan.json", data)
-    plan.result.save(out / "plan.npz")
-    save_plan_figure(plan, out / "plan.png", robot=robot)
-
+    files = save_plan(plan, out, robot=robot, stop_reason=stop,
+                      extra={"solver": args.solver, "preset": args.preset,
+                             "build_time_s": build_s})
     r = plan.result
-    print(f"plan {'succeeded' if r.success else 'FAILED'}: status {r.status}, "
+    print(f"plan {'succeeded' if r.success and not stop else 'FAILED'}: status {r.status}, "
           f"{r.iterations} iterations, solve {r.solve_time_s:.3g} s (build {build_s:.3g} s), "
           f"objective {r.cost:.6g}, horizon {r.horizon:.4g} s, {task.intervals} intervals, "
           f"solver {args.solver}")
@@ -134,9 +172,12 @@ def run_plan(args) -> int:
                 print("warning: open loop the replay leaves the plan (the roll is sensitive to "
                       "small errors); try more --substeps or --intervals, or track the plan "
                       "with feedback (sphererobot mpc)")
-    print(f"wrote {out / 'plan.json'}, {out / 'plan.npz'}, {out / 'plan.png'}")
+    print(f"wrote {', '.join(str(f) for f in files)}")
+    if stop:
+        print(f"{stop}: the files hold the solver's last iterate, not converged",
+              file=sys.stderr)
+        return guard.exit_code()
     if not r.success:
         print(f"error: {' '.join(plan.message.split())}", file=sys.stderr)
         return 1
     return 0
-

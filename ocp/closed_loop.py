@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import sys
 import time
 from collections.abc import Callable
@@ -66,7 +67,7 @@ class Progress:
             if now - self._last < self.every:
                 return
             self.stream.write(f"{self.label}: {done}/{self.total} steps ({100 * frac:.0f} %), "
-                              f"{now - self._start:.0f} s {extra}".rstrip() + "\n")
+                              f"{now - self._start:.0f} s, {' '.join(extra.split())}".rstrip(", ") + "\n")
         self._last = now
         self.stream.flush()
 
@@ -179,5 +180,7 @@ def run_loop(*, x0: np.ndarray, steps: int, dt: float,
 
 
 def _last_line(exc: BaseException) -> str:
+    """The last line of an exception's text, without CasADi's source location."""
     lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    return lines[-1] if lines else type(exc).__name__
+    text = lines[-1] if lines else type(exc).__name__
+    return re.sub(r"^\.\.\./\S+:\d+: ", "", text).replace(" Consult CVODES documentation.", "")

@@ -1,4 +1,5 @@
-"""Reading any saved result (simulation, plan, closed loop) as one kind of trajectory.
+"""Reading any saved result (simulation, plan, closed loop) as one kind of trajectory, and
+writing a simulation's files (:func:`write_simulation`, what ``sphererobot simulate`` writes).
 
 The files are read directly, by their documented layout, so that the model package does not
 import the optimisation layer that writes plans and closed loops:
@@ -15,6 +16,7 @@ from __future__ import annotations
 import json
 import zipfile
 from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Literal
 
@@ -22,7 +24,7 @@ import numpy as np
 
 from .params import RobotParams
 
-__all__ = ["Trajectory", "load_trajectory"]
+__all__ = ["Trajectory", "load_trajectory", "write_simulation"]
 
 Kind = Literal["simulation", "plan", "closed loop"]
 
@@ -214,3 +216,44 @@ def load_trajectory(path: str | Path) -> Trajectory:
         return _from_json(path)
     raise ValueError(f"{path}: unknown result format {path.suffix or '(no suffix)'!r}; "
                      "allowed: .npz (simulation), .json (plan, closed loop)")
+
+
+def write_simulation(result, out: str | Path, *, scenario: str | None = None,
+                     description: str = "", notes: Sequence[str] = ()) -> dict:
+    """Write a simulation's files into ``out``; every file atomically.
+
+    ``trajectory.csv``, ``trajectory.npz``, the figures (``path.png``, ``energy.png``,
+    ``residual.png``, ``masses.png``) and ``summary.json`` (energy drift, largest rolling
+    residual, ``stop_reason``, the parameters, the files), written last.
+
+    Parameters
+    ----------
+    result : SimulationResult
+    out : the folder (created if needed).
+    scenario, description, notes : recorded in the summary.
+
+    Returns
+    -------
+    dict
+        The summary written.
+    """
+    from .io import staged_dir, write_json
+    from .plotting import save_simulation_figures
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    result.save(out / "trajectory.csv")
+    result.save(out / "trajectory.npz")
+    with staged_dir(out) as stage:
+        figures = [p.name for p in save_simulation_figures(result, stage)]
+    summary = {
+        "scenario": scenario, "description": description, "orientation": result.orientation,
+        "duration_s": float(result.t[-1] - result.t[0]), "samples": int(result.t.size),
+        "energy_initial_J": float(result.energy[0]), "energy_drift": result.energy_drift,
+        "max_abs_rolling_residual": result.max_rolling_residual,
+        "final_position_m": result.position[-1].tolist(), "stop_reason": result.stop_reason,
+        "notes": list(notes), "params": result.params,
+        "files": [*figures, "trajectory.csv", "trajectory.npz"],
+    }
+    write_json(out / "summary.json", summary)
+    return summary

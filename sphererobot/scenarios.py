@@ -12,7 +12,7 @@ from .model import Orientation, RollingConsistencyWarning, SphereRobot
 from .params import RobotParams
 from .simulation import SimulationResult, simulate
 
-__all__ = ["SCENARIOS", "Scenario", "paper_fig4", "run_scenario"]
+__all__ = ["SCENARIOS", "Scenario", "paper_fig4", "run_scenario", "scenario_start"]
 
 log = logging.getLogger(__name__)
 
@@ -55,15 +55,28 @@ def paper_fig4() -> Scenario:
 SCENARIOS = {"paper-fig4": paper_fig4}
 
 
-def run_scenario(scenario: Scenario) -> tuple[SimulationResult, list[str]]:
-    """Simulate a scenario; returns the result and the notes on what was adjusted."""
+def scenario_start(scenario: Scenario):
+    """The robot, initial state, torques, time grid and notes of a scenario.
+
+    Returns ``(robot, x0, tau, t, notes)``; the notes say what was adjusted to make the start
+    consistent (eq. (33) as printed breaks rolling).
+    """
     robot = SphereRobot(scenario.params, scenario.orientation)
-    notes: list[str] = []
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", RollingConsistencyWarning)
         x0 = robot.state_from_generalized(scenario.q0, scenario.qdot0)
-    notes += [str(w.message) for w in caught]
+    notes = [str(w.message) for w in caught]
     t = np.arange(0.0, scenario.duration + 0.5 * scenario.dt, scenario.dt)
     tau = scenario.tau if isinstance(scenario.tau, str) else np.asarray(scenario.tau)
-    result = simulate(robot, x0, tau, t, rtol=scenario.tolerance, atol=scenario.tolerance)
+    return robot, x0, tau, t, notes
+
+
+def run_scenario(scenario: Scenario, *, stop=None) -> tuple[SimulationResult, list[str]]:
+    """Simulate a scenario; returns the result and the notes on what was adjusted.
+
+    ``stop`` is passed to :func:`~sphererobot.simulation.simulate` (polled during the run).
+    """
+    robot, x0, tau, t, notes = scenario_start(scenario)
+    result = simulate(robot, x0, tau, t, rtol=scenario.tolerance, atol=scenario.tolerance,
+                      stop=stop)
     return result, notes

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,9 +17,12 @@ import numpy as np
 from .io import atomic_path
 from .model import SphereRobot
 
-__all__ = ["SimulationResult", "Simulator", "simulate"]
+__all__ = ["SimulationResult", "Simulator", "check_start", "simulate"]
 
 log = logging.getLogger(__name__)
+
+#: The start of every stop reason that is a failure of the integration.
+_FAILURE = "integrat"
 
 TorqueInput = np.ndarray | Callable[[float], np.ndarray] | Literal["hold"] | float
 
@@ -62,6 +66,12 @@ class SimulationResult:
             p.get("radius", 0))
         scale = max(abs(self.energy[0]), floor) or 1.0
         return float(np.max(np.abs(self.energy - self.energy[0])) / scale)
+
+    @property
+    def failed(self) -> bool:
+        """The run ended because the integrator gave up or ran out of its step budget (not at
+        a rail end, nor on a stop request)."""
+        return bool(self.stop_reason) and self.stop_reason.startswith(_FAILURE)
 
     @property
     def max_rolling_residual(self) -> float:
@@ -277,7 +287,15 @@ def _rail_violation(robot: SphereRobot, x: np.ndarray) -> tuple[int, str] | None
 CHUNK = 200
 
 
-def _check_start(robot: SphereRobot, x0) -> np.ndarray:
+def check_start(robot: SphereRobot, x0) -> np.ndarray:
+    """``x0`` checked as :func:`simulate` checks it, as a float array (quaternion normalised).
+
+    Raises
+    ------
+    ValueError
+        Naming the value: not ``nx`` finite values, beyond 1e12, a quaternion of norm outside
+        [0.5, 2], Euler ``sin(theta)`` within 1e-3 of 0, a mass outside its rail.
+    """
     x0 = np.asarray(x0, dtype=float).ravel()
     if x0.size != robot.nx or not np.all(np.isfinite(x0)):
         raise ValueError(f"x0 must hold {robot.nx} finite values, got {x0.tolist()}")
@@ -311,7 +329,8 @@ def _failure(robot: SphereRobot, exc: RuntimeError, t: float, x: np.ndarray) -> 
     if "KeyboardInterrupt" in str(exc):
         raise KeyboardInterrupt from exc
     lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    text = f"integrator failed at t={t:.6g} s ({lines[-1] if lines else 'no message'})"
+    last = re.sub(r"^\.\.\./\S+:\d+: ", "", lines[-1]) if lines else "no message"
+    text = f"integrator failed at t={t:.6g} s ({last.replace(' Consult CVODES documentation.', '')})"
     if "TOO_MUCH_WORK" in str(exc) or "mxstep" in str(exc).lower():
         text += "; the motion is too fast for the tolerance"
     if robot.orientation == "euler" and abs(np.sin(x[robot.index("theta")])) < 1e-2:
@@ -369,7 +388,7 @@ def simulate(
         step budget ran out, or ``stop`` asked. The samples up to then are kept.
     """
     t = _check_grid(t)
-    x0 = _check_start(robot, x0)
+    x0 = check_start(robot, x0)
     if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) \
             or max_steps < 1:
         raise ValueError(f"max_steps={max_steps!r} must be an integer >= 1")

@@ -19,6 +19,13 @@ __all__ = ["PathReference", "benchmark_path", "circle", "figure_eight", "from_cs
            "polyline"]
 
 
+#: Largest distance of a path point from the origin [m]: beyond it the arc length loses the
+#: precision to move the reference (a 1e300 m path never moved at all).
+MAX_EXTENT = 1e6
+#: Largest cruise speed [m/s] (the robots here roll below 2 m/s).
+MAX_SPEED = 100.0
+
+
 def _finite_positive(name: str, value: float) -> float:
     v = float(value)
     if not (math.isfinite(v) and v > 0):
@@ -57,14 +64,19 @@ class PathReference:
             raise ValueError(f"points must be (K >= 2, 2) coordinates, got shape {pts.shape}")
         if not np.all(np.isfinite(pts)):
             raise ValueError("points must be finite")
+        if np.max(np.abs(pts)) > MAX_EXTENT:
+            raise ValueError(f"points reach {np.max(np.abs(pts)):.3g} m from the origin; the "
+                             f"limit is {MAX_EXTENT:g} m")
         seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
         keep = np.concatenate([[True], seg > 1e-12])
         pts = pts[keep]
         if pts.shape[0] < 2:
             raise ValueError("the path has no length: all its points coincide")
         _finite_positive("speed", self.speed)
-        if not (math.isfinite(self.ramp) and self.ramp >= 0):
-            raise ValueError(f"ramp={self.ramp!r} must be a finite number >= 0")
+        if self.speed > MAX_SPEED:
+            raise ValueError(f"speed={self.speed!r} m/s is above the limit {MAX_SPEED:g} m/s")
+        if not (math.isfinite(self.ramp) and 0 <= self.ramp <= 1e6):
+            raise ValueError(f"ramp={self.ramp!r} must be a finite number in [0, 1e6] s")
         pts.flags.writeable = False
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
         s.flags.writeable = False
@@ -152,23 +164,45 @@ def benchmark_path(*, speed: float = 0.4, ramp: float = 1.0, straight: float = 1
     return PathReference(points=pts, speed=speed, ramp=ramp, name="benchmark")
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def from_csv(path: str | Path, *, speed: float = 0.4, ramp: float = 1.0) -> PathReference:
-    """Waypoints from a CSV file of ``x,y`` rows [m] (a header row is skipped)."""
+    """Waypoints from a CSV file of ``x,y`` rows [m].
+
+    A first row of two names (``x,y``) is a header and skipped; blank lines and lines starting
+    with ``#`` are skipped. Any other row must be two numbers: a first row with one number is
+    an error, not a header, so no waypoint is dropped silently.
+    """
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"waypoint file {str(path)!r} does not exist")
     rows = []
-    with path.open(newline="") as fh:
-        for k, row in enumerate(csv.reader(fh)):
-            if not row or row[0].strip().startswith("#"):
-                continue
-            try:
-                rows.append([float(row[0]), float(row[1])])
-            except (ValueError, IndexError):
-                if k == 0:
-                    continue  # header
-                raise ValueError(f"{path.name} line {k + 1}: {','.join(row)!r} is not 'x,y'") \
-                    from None
+    seen = 0
+    try:
+        with path.open(newline="") as fh:
+            for k, row in enumerate(csv.reader(fh)):
+                cells = [c.strip() for c in row]
+                while cells and not cells[-1]:
+                    cells.pop()
+                if not cells or cells[0].startswith("#"):
+                    continue
+                seen += 1
+                numeric = [_is_number(c) for c in cells]
+                if seen == 1 and len(cells) == 2 and not any(numeric):
+                    continue  # a header of two names
+                if len(cells) != 2 or not all(numeric):
+                    raise ValueError(f"{path.name} line {k + 1}: {','.join(row)!r} is not 'x,y' "
+                                     "(two numbers in metres; a header, if any, is two names "
+                                     "on the first line)")
+                rows.append([float(cells[0]), float(cells[1])])
+    except UnicodeDecodeError:
+        raise ValueError(f"{path.name} is not a text file of x,y rows") from None
     if len(rows) < 2:
         raise ValueError(f"{path.name} holds {len(rows)} waypoints; at least 2 are needed")
     return polyline(rows, speed=speed, ramp=ramp, name=path.stem)

@@ -1,0 +1,186 @@
+"""The robot's runs as the command line does them, so a notebook can do exactly the same.
+
+Each command of ``sphererobot`` is a thin parser over these: plan a roll and write its files
+(:func:`plan_roll`, :func:`save_plan`), track a path in closed loop and write its files
+(:func:`build_path_tracker`, :func:`track_path`, :func:`save_tracking`), and the demo that does
+both (:func:`run_demo`). Every file is written atomically (a temporary name, then a rename),
+and every JSON written holds a ``stop_reason``: ``None`` for a run that ran to its end, else
+why it stopped (a signal, a plant failure, an interrupted solve).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from sphererobot import RobotParams, SphereRobot
+from sphererobot.io import atomic_path, staged_dir, write_json
+
+from .. import interrupt
+from .planning import Plan, Planner, RollTask, build_planner, replay
+from .references import PathReference
+from .tracking import Tracker, TrackingResult, TrackingSpec, build_tracker, mismatched, track
+
+__all__ = ["DemoResult", "build_path_tracker", "plan_roll", "run_demo", "save_plan",
+           "save_tracking", "stop_reason_of", "track_path", "verify_plan"]
+
+log = logging.getLogger(__name__)
+
+
+def verify_plan(plan: Plan) -> dict:
+    """:func:`~ocp.rolling.planning.replay`, with a failed replay of a failed plan reported as
+    ``{"error": ...}`` (cvodes may give up on the torques of a plan that did not converge)."""
+    try:
+        return replay(plan)
+    except RuntimeError as exc:
+        if plan.success:
+            raise
+        return {"error": " ".join(str(exc).split())}
+
+
+def plan_roll(planner: Planner, *, verify: bool = False) -> tuple[Plan, str | None]:
+    """Plan from rest at the origin with a built planner, and replay the plan if ``verify``.
+
+    A SIGINT or SIGTERM (under :func:`ocp.interrupt.catch_signals`) during the solve ends it
+    with the solver's last iterate (not converged) and skips the replay.
+
+    Returns
+    -------
+    (plan, stop_reason)
+        The plan, and ``None`` or why the run stopped early.
+    """
+    plan = planner.solve()
+    stop = interrupt.reason()
+    if verify and stop is None:
+        try:
+            plan = dataclasses.replace(plan, verify=verify_plan(plan))
+        except KeyboardInterrupt:
+            stop = interrupt.reason() or "interrupted"
+    return plan, stop
+
+
+def save_plan(plan: Plan, out: str | Path, *, robot: SphereRobot | None = None,
+              extra: dict | None = None, stop_reason: str | None = None) -> list[Path]:
+    """Write ``plan.json``, ``plan.npz`` and ``plan.png`` into ``out``, each atomically.
+
+    ``plan.json`` is :meth:`Plan.to_json` with ``extra`` and ``stop_reason``; a plan stopped
+    early is marked ``success: false`` and ``outcome: "not_converged"``.
+    """
+    from .plots import save_plan_figure
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = plan.to_json() | (extra or {}) | {"stop_reason": stop_reason}
+    if stop_reason is not None:
+        data |= {"success": False, "outcome": "not_converged"}
+    files = [out / "plan.json", out / "plan.npz", out / "plan.png"]
+    write_json(files[0], data)
+    plan.result.save(files[1])
+    with atomic_path(files[2]) as tmp:
+        save_plan_figure(plan, tmp, robot=robot)
+    return files
+
+
+def build_path_tracker(params: RobotParams, *, rate: float = 20.0, horizon: int = 20,
+                       scheme: str = "rti") -> tuple[Tracker, float]:
+    """The tracking controller for ``params`` at ``rate`` [Hz] with ``horizon`` intervals.
+
+    Returns the tracker and its build time [s].
+    """
+    robot = SphereRobot(params, "quaternion")
+    start = time.perf_counter()
+    tracker = build_tracker(robot, TrackingSpec(intervals=horizon, dt=1.0 / rate,
+                                                scheme=scheme))
+    return tracker, time.perf_counter() - start
+
+
+def track_path(tracker: Tracker, reference: PathReference, *, duration: float,
+               mismatch: float = 0.0, noise: float = 0.0,
+               push: tuple[float, float, float] | None = None, seed: int = 0,
+               progress: bool | None = None) -> tuple[TrackingResult, str | None]:
+    """Track ``reference`` for ``duration`` seconds against a plant off by ``mismatch``.
+
+    Signals are only recorded for the run (:func:`ocp.interrupt.deferred`): the loop ends at
+    the next step boundary and keeps what it has.
+
+    Returns
+    -------
+    (result, stop_reason)
+        The closed-loop result and ``None`` or why it stopped early.
+    """
+    params = tracker.robot.params
+    plant_params = mismatched(params, mismatch) if mismatch else params
+    with interrupt.deferred():
+        result = track(tracker, reference, duration=duration, plant_params=plant_params,
+                       noise=noise, push=tuple(push) if push else None, seed=seed,
+                       progress=progress)
+    return result, stop_reason_of(result)
+
+
+def stop_reason_of(result: TrackingResult) -> str | None:
+    """Why a closed loop stopped early, or ``None``: the result's own ``stop_reason`` where it
+    carries one, else the signal received, else a plain "stopped early"."""
+    reason = getattr(result, "stop_reason", None)
+    if reason or not result.stopped_early:
+        return reason
+    return interrupt.reason() or "stopped early"
+
+
+def save_tracking(result: TrackingResult, out: str | Path, *,
+                  stop_reason: str | None = None) -> list[Path]:
+    """Write ``mpc.json`` (with ``stop_reason``), ``mpc.npz`` and the figures into ``out``,
+    each atomically. A run stopped before its first step gets no figures."""
+    from .tracking_plots import save_tracking_figures
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = [out / "mpc.json", out / "mpc.npz"]
+    write_json(files[0], result.to_json() | {"stop_reason": stop_reason}, indent=None)
+    with atomic_path(files[1]) as tmp:
+        result.save(tmp)
+    if result.tau.shape[0] > 0:
+        with staged_dir(out) as stage:
+            names = [p.name for p in save_tracking_figures(result, stage)]
+        files += [out / n for n in names]
+    return files
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class DemoResult:
+    """What :func:`run_demo` did: the plan, its replay, the closed loop, and the times [s]."""
+
+    plan: Plan
+    tracking: TrackingResult | None
+    stop_reason: str | None
+    plan_files: list
+    tracking_files: list
+    seconds: float
+
+
+def run_demo(out: str | Path, *, duration: float = 12.0, mismatch: float = 0.1,
+             noise: float = 1e-3) -> DemoResult:
+    """The demo: plan a rest-to-rest roll to (1.5, 0.5) m in 4 s and replay it with cvodes,
+    then track a figure-eight for ``duration`` seconds with MPC against a plant whose
+    parameters are ``mismatch`` off, with ``noise`` [m] of measurement noise. Writes
+    ``out/plan/`` and ``out/mpc/``. A failed plan skips the tracking (``tracking is None``).
+    """
+    from . import references
+
+    out = Path(out)
+    t0 = time.perf_counter()
+    params = RobotParams.paper()
+    robot = SphereRobot(params, "quaternion")
+    planner = build_planner(robot, RollTask(target=(1.5, 0.5), horizon=4.0))
+    plan, stop = plan_roll(planner, verify=True)
+    plan_files = save_plan(plan, out / "plan", robot=robot, stop_reason=stop)
+    tracking, tracking_files = None, []
+    if plan.success and stop is None:
+        tracker, _ = build_path_tracker(params)
+        tracking, stop = track_path(tracker, references.figure_eight(0.6, speed=0.3),
+                                    duration=duration, mismatch=mismatch, noise=noise)
+        tracking_files = save_tracking(tracking, out / "mpc", stop_reason=stop)
+    return DemoResult(plan=plan, tracking=tracking, stop_reason=stop, plan_files=plan_files,
+                      tracking_files=tracking_files, seconds=time.perf_counter() - t0)
