@@ -142,7 +142,7 @@ def run_mpc(args) -> int:
                                               scheme=args.scheme)
     mute("ocp.mpc", "ocp.closed_loop")  # failed steps and the stop are in the summary lines
     print(f"built the tracker in {build_s:.2g} s; running {round(args.duration * args.rate)} "
-          "steps (Ctrl-C stops and writes the run so far)", file=sys.stderr, flush=True)
+          "steps (Ctrl-C stops and writes the run so far)", flush=True)
     result, stop = track_path(tracker, reference, duration=args.duration,
                               mismatch=args.mismatch, noise=args.noise, push=args.push,
                               seed=args.seed)

@@ -147,7 +147,7 @@ def run_plan(args) -> int:
     # it would say the same twice.
     mute("ocp.solvers", "ocp.rolling.planning")
     print(f"built the planner in {build_s:.2g} s; solving (Ctrl-C stops the solve and writes "
-          "its last iterate)", file=sys.stderr, flush=True)
+          "its last iterate)", flush=True)
     plan, stop = plan_roll(planner, verify=args.verify)
     out: Path = args.out
     files = save_plan(plan, out, robot=robot, stop_reason=stop,

@@ -396,7 +396,7 @@ def run_simulate(args) -> int:
             tol, label, notes = args.tol, f"{args.preset} preset", []
         x0 = check_start(robot, x0)  # rail range, quaternion, Euler singularity
     print(f"simulating {t[-1] - t[0]:.3g} s in {t.size} samples (Ctrl-C stops and writes the "
-          "run so far)", file=sys.stderr, flush=True)
+          "run so far)", flush=True)
     mute("sphererobot.simulation")  # its stop warning is the "stopped early" line below
     with guard.deferred():
         result = simulate(robot, x0, tau, t, rtol=tol, atol=tol, stop=guard.reason)
