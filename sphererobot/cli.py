@@ -16,6 +16,7 @@ import argparse
 import logging
 import math
 import os
+import shutil
 import sys
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
@@ -524,6 +525,9 @@ def run_animate(args) -> int:
     with inputs():
         if args.out.suffix.lower() not in (".gif", ".mp4"):
             raise CliError(f"--out {str(args.out)!r}: suffix must be .gif or .mp4")
+        if args.out.suffix.lower() == ".mp4" and shutil.which("ffmpeg") is None:
+            raise CliError(f"cannot write {args.out.name!r}: ffmpeg is missing from PATH; "
+                           "write a .gif instead (Pillow needs nothing else)")
         traj = load_trajectory(args.result)
         frames = frame_times(traj.t, fps=args.fps, speed=args.speed,
                              max_frames=args.max_frames).size
