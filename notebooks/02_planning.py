@@ -9,6 +9,7 @@
 # %%
 import os
 
+import matplotlib.pyplot as plt
 import numpy as np
 
 from ocp.rolling import RollTask, build_planner, replay
@@ -39,6 +40,7 @@ wp = build_planner(robot, RollTask(target=(1.0, 1.0), horizon=5.0, waypoints=((1
 print(wp.result.status, "passes", wp.result.x[planner.transcription.problem.intervals // 2,
                                             [robot.index("x"), robot.index("y")]].round(3))
 assert wp.success
+fig = plan_figure(wp, robot=robot)
 
 # %% [markdown]
 # ## Minimum time (exact Hessian: Gauss-Newton stalls on the free horizon)
@@ -48,6 +50,7 @@ if not QUICK:
     mt = build_planner(robot, RollTask(target=(1.0, 1.0), minimum_time=True)).solve()
     print(mt.result.status, f"shortest horizon {mt.result.t[-1]:.3f} s")
     assert mt.success
+    fig = plan_figure(mt, robot=robot)
 
 # %% [markdown]
 # ## No slip
@@ -60,6 +63,13 @@ friction, normal = robot.contact_force.map(ns.result.u.shape[0])(ns.result.x[:-1
 ratio = np.linalg.norm(np.array(friction), axis=0) / np.array(normal).ravel()
 print("largest |F_t| / N:", ratio.max().round(4), "mu:", robot.params.friction_coefficient)
 assert ns.success and ratio.max() <= robot.params.friction_coefficient + 1e-6
+fig = plan_figure(ns, robot=robot)
+fig, ax = plt.subplots(figsize=(7, 3))
+ax.step(ns.result.t[:-1], ratio, where="post", label="|F_t| / N at the nodes")
+ax.axhline(robot.params.friction_coefficient, color="k", ls="--", label="mu")
+ax.set(xlabel="t [s]", ylabel="friction / normal force", title="Friction the roll needs")
+ax.legend(loc="best", framealpha=0.85)
+ax.grid(True, alpha=0.3)
 
 # %% [markdown]
 # ## What is infeasible, and why
