@@ -77,9 +77,10 @@ def energy_balance(result: SimulationResult) -> dict:
     """Where the energy of a run went [J].
 
     Returns ``work`` (the motors' work ``int sum tau_i d_i_dot / r dt`` up to each sample,
-    (T,)), ``dissipated`` (``work - (E - E(0))``, (T,)) and ``conservative``: whether no
-    energy should be lost, that is no damping in the parameters and no motor work (masses
-    held or torques zero), so that any change of ``E`` is integration error.
+    (T,)), ``dissipated`` (``work - (E - E(0))``, (T,)), ``motors_work`` (whether the work
+    is more than 1e-6 of ``E(0)``) and ``conservative``: whether no energy should be lost,
+    that is no damping in the parameters and no motor work (masses held or torques zero), so
+    that any change of ``E`` is integration error.
     """
     p = result.params
     dd = np.column_stack([result.column(f"d{i + 1}_dot") for i in range(4)])
@@ -91,7 +92,8 @@ def energy_balance(result: SimulationResult) -> dict:
     damped = p.get("motor_damping", 0.0) > 0 or p.get("rolling_damping", 0.0) > 0
     scale = max(abs(float(result.energy[0])), 1e-12)
     does_work = float(np.abs(work).max()) > 1e-6 * scale
-    return {"work": work, "dissipated": dissipated, "conservative": not (damped or does_work)}
+    return {"work": work, "dissipated": dissipated, "motors_work": does_work,
+            "conservative": not (damped or does_work)}
 
 
 def plot_energy(result: SimulationResult, ax=None):
@@ -107,11 +109,13 @@ def plot_energy(result: SimulationResult, ax=None):
     if bal["conservative"]:
         ax.set_title(f"Total energy (relative drift {result.energy_drift:.2e})")
     else:
-        if np.abs(bal["work"]).max() > 0:
+        work = ""
+        if bal["motors_work"]:
             ax.plot(result.t, result.energy[0] + bal["work"], "k--", lw=1,
                     label="E(0) + motor work")
             ax.legend(loc="best", fontsize=7, framealpha=0.85)
-        ax.set_title(f"Total energy (dissipated energy {bal['dissipated'][-1]:.3g} J)")
+            work = f"motor work {bal['work'][-1]:.3g} J, "
+        ax.set_title(f"Total energy ({work}dissipated energy {bal['dissipated'][-1]:.3g} J)")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("energy K + U [J]")
     ax.ticklabel_format(axis="y", useOffset=False)
@@ -137,9 +141,9 @@ def plot_rail_positions(ax, t, d, *, rail_min=None, rail_max=None, band=None,
     """Distances ``d`` (T, 4) of the masses along their rails over ``t`` [s].
 
     The rail ends are grey lines. ``band`` (lo, hi) is a planning range: the margins between it
-    and the rail ends, where the planner may not put a mass, are hatched (nothing is drawn when
-    the range is the whole rail; label "forbidden"). ``legend``: ``"outside"`` (right of the axes), ``"best"`` or
-    ``"none"``.
+    and the rail ends, where the planner may not put a mass, are hatched and labelled
+    "forbidden" (nothing is drawn when the range is the whole rail). ``legend``:
+    ``"outside"`` (right of the axes), ``"best"`` or ``"none"``.
     """
     d = np.asarray(d, dtype=float)
     for i in range(4):
