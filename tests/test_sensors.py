@@ -1,0 +1,101 @@
+"""The simulated sensors: the accelerometer's physics, noise statistics, quantisation, rates."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sphererobot import RobotParams, SphereRobot
+from sphererobot.sensors import SensorModel, Sensors, SensorSpec
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return SphereRobot(RobotParams.paper(), "quaternion")
+
+
+def _state(robot):
+    return robot.state_from_rotation([0.9, 0.2, -0.3, 0.25], position=(0.1, -0.2),
+                                     d=[0.3, 0.5, 0.2, 0.6], omega_body=(0.4, -0.7, 0.3),
+                                     d_dot=(0.1, -0.2, 0.05, 0.0))
+
+
+def test_accelerometer__reads_gravity_at_rest(robot):
+    spec = SensorSpec(imu_offset=(0.1, -0.2, 0.3))
+    model = SensorModel(robot, spec)
+    x = robot.state_from_rotation(np.eye(3), d=[0.4] * 4)
+    xdot = np.zeros(robot.nx)  # held still: no rate, no angular acceleration
+    np.testing.assert_allclose(np.ravel(model.accel(x, xdot)), [0, 0, 9.81], atol=1e-12)
+
+
+def test_accelerometer__is_the_second_derivative_of_its_mounting_point(robot):
+    # World position of the IMU p(t) = centre + R_WB r; its specific force in the body is
+    # R_WB^T (p'' + g e_z). Central differences along an RK4 trajectory of the model.
+    offset = np.array([0.1, -0.2, 0.3])
+    model = SensorModel(robot, SensorSpec(imu_offset=tuple(offset)))
+    tau = [0.3, -0.2, 0.1, 0.4]
+    h = 1e-3
+    xs = [_state(robot)]
+    for _ in range(2):
+        xs.append(np.ravel(robot.F(x0=xs[-1], tau=tau, dt=h)["xf"]))
+
+    def point(x):
+        rot = np.asarray(robot.rotation(x))
+        return np.array([x[4], x[5], 0.0]) + rot @ offset
+
+    acc = (point(xs[2]) - 2 * point(xs[1]) + point(xs[0])) / h**2
+    x1 = xs[1]
+    rot = np.asarray(robot.rotation(x1))
+    expected = rot.T @ (acc + [0, 0, 9.81])
+    got = np.ravel(model.accel(x1, robot.f(x1, tau)))
+    np.testing.assert_allclose(got, expected, atol=2e-4)
+
+
+def test_gyroscope__noise_and_bias_walk_have_the_specified_statistics(robot):
+    spec = SensorSpec(rate_hz=200.0, gyro_bias_walk=1e-3, encoders=False)
+    sens = Sensors(robot, spec, seed=3)
+    x = robot.state_from_rotation(np.eye(3), d=[0.4] * 4, omega_body=(0.1, 0.2, -0.3))
+    n = 4000
+    biases, errors = [], []
+    for k in range(n):
+        r = sens.sample(k / spec.rate_hz, x, np.zeros(robot.nx))
+        biases.append(sens.bias.copy())
+        errors.append(r.gyro - [0.1, 0.2, -0.3] - sens.bias)
+    steps = np.diff(np.array(biases), axis=0)
+    # Standard deviations within 5 % (4000 samples: the estimate's spread is about 1 %).
+    assert np.std(errors) == pytest.approx(spec.gyro_std, rel=0.05)
+    assert np.std(steps) == pytest.approx(1e-3 * math.sqrt(1 / 200.0), rel=0.05)
+
+
+def test_encoders__are_quantised_to_one_count(robot):
+    spec = SensorSpec(encoder_counts=1000, imu=False)
+    q = spec.encoder_quantum(robot.params.pulley_radius)
+    sens = Sensors(robot, spec)
+    x = _state(robot)
+    d = x[robot.rail_indices]
+    r = sens.sample(0.0, x, np.zeros(robot.nx))
+    np.testing.assert_allclose(r.encoders / q, np.round(r.encoders / q), atol=1e-9)
+    assert np.all(np.abs(r.encoders - d) <= q / 2 + 1e-12)
+    assert r.gyro is None and r.accel is None and r.position is None
+
+
+def test_position_fix__comes_at_its_own_rate(robot):
+    spec = SensorSpec(rate_hz=100.0, position_rate_hz=10.0)
+    sens = Sensors(robot, spec)
+    x = _state(robot)
+    got = [sens.sample(k / 100, x, np.zeros(robot.nx)).position is not None for k in range(30)]
+    assert [k for k, g in enumerate(got) if g] == [0, 10, 20]
+
+
+def test_spec__parses_the_cli_form_and_rejects_bad_values():
+    s = SensorSpec.parse("imu,encoders,position:10")
+    assert s.imu and s.encoders and s.position_rate_hz == 10.0
+    assert not SensorSpec.parse("encoders").imu
+    with pytest.raises(ValueError, match="'gps' is not known"):
+        SensorSpec.parse("imu,gps")
+    with pytest.raises(ValueError, match="position_rate_hz"):
+        SensorSpec(position_rate_hz=500.0)
+    with pytest.raises(ValueError, match="at least one sensor"):
+        SensorSpec(imu=False, encoders=False)
