@@ -17,6 +17,7 @@ builds per process with :func:`worker_cache` (keyed by the recipe): every worker
 from __future__ import annotations
 
 import ctypes
+import dataclasses
 import json
 import logging
 import math
@@ -33,8 +34,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["STATUSES", "CaseTimeout", "SweepProgress", "SweepResult", "case_rng", "case_seed",
-           "load_sweep", "run_sweep", "worker_cache"]
+__all__ = ["STATUSES", "CaseTimeout", "SweepMismatch", "SweepProgress", "SweepResult",
+           "case_rng", "case_seed", "load_sweep", "recipe", "run_sweep", "worker_cache"]
 
 log = logging.getLogger(__name__)
 
@@ -92,6 +93,19 @@ def worker_cache(key: Hashable, build: Callable[[], Any]) -> Any:
 # -- running one case -----------------------------------------------------------------------
 class CaseTimeout(Exception):
     """Raised inside a case that exceeds its time limit."""
+
+
+class SweepMismatch(ValueError):
+    """The sweep folder holds another sweep (other case function or other case inputs)."""
+
+
+def recipe(fn) -> str:
+    """A text that names what ``fn`` computes: the ``repr`` of a dataclass instance (its
+    settings), else the qualified name. A resumed sweep must have the same recipe."""
+    if dataclasses.is_dataclass(fn) and not isinstance(fn, type):
+        return repr(fn)
+    name = getattr(fn, "__qualname__", type(fn).__qualname__)
+    return f"{getattr(fn, '__module__', '')}.{name}"
 
 
 def _raise_in(thread_id: int, exc) -> None:
@@ -300,12 +314,19 @@ class _Store:
     def load(self) -> None:
         if not self.journal.exists():
             return
-        for n, line in enumerate(self.journal.read_text().splitlines()):
+        data = self.journal.read_bytes()
+        end = data.rfind(b"\n") + 1
+        if end < len(data):
+            # A run killed while writing leaves a partial last line: cut it off (so the next
+            # record starts on a line of its own), and that case runs again.
+            log.warning("%s ends in an incomplete line; its case runs again", self.journal)
+            with open(self.journal, "r+b") as fh:
+                fh.truncate(end)
+        for n, line in enumerate(data[:end].decode().splitlines()):
             try:
                 rec = json.loads(line)
             except json.JSONDecodeError:
-                # A run killed while writing leaves a partial last line: that case reruns.
-                log.warning("%s line %d is incomplete; its case runs again", self.journal, n + 1)
+                log.warning("%s line %d is not a record; skipped", self.journal, n + 1)
                 continue
             self.records[rec["case"]["case_id"]] = rec
 
@@ -365,16 +386,15 @@ def _check_cases(cases: Sequence[dict]) -> list[dict]:
     return cases
 
 
-def _same_inputs(a: dict, b: dict) -> bool:
-    if a.keys() != b.keys():
-        return False
-    for k in a:
-        x, y = a[k], b[k]
+def _first_difference(a: dict, b: dict) -> str | None:
+    """The first input in which two cases differ, as text (``None``: the same)."""
+    for k in sorted(set(a) | set(b), key=str):
+        x, y = a.get(k, "<missing>"), b.get(k, "<missing>")
         if isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y):
             continue
         if x != y:
-            return False
-    return True
+            return f"{k} = {x!r} recorded, {y!r} now"
+    return None
 
 
 def _status(rec: dict, criterion) -> tuple[str, str]:
@@ -421,8 +441,9 @@ def run_sweep(fn: Callable[[dict], dict], cases: Sequence[dict], *,
         The reason a case that ran counts as failed (``None``: it passed). Applied when
         the table is made, so a new criterion re-classifies a resumed sweep.
     resume : bool
-        Skip the cases recorded in ``out``'s journal (a recorded case with other inputs under
-        the same ``case_id`` is an error); ``False`` starts the journal afresh.
+        Skip the cases recorded in ``out``'s journal; a recorded case with other inputs under
+        the same ``case_id``, or a journal of another :func:`recipe`, raises
+        :class:`SweepMismatch`. ``False`` starts the journal afresh.
     retry : collection of str
         Statuses among ``error`` and ``timeout`` whose recorded cases run again on resume.
     trajectories : bool
@@ -447,21 +468,31 @@ def run_sweep(fn: Callable[[dict], dict], cases: Sequence[dict], *,
     start = time.perf_counter()
     store = _Store(Path(out)) if out is not None else None
     records: dict = {}
+    timing = tuple(RUNNER_TIMING) + tuple(getattr(fn, "timing_columns", ()))
     if store is not None:
+        meta = store.out / "sweep.json"
         if resume:
             store.load()
+            old = json.loads(meta.read_text()).get("recipe") if meta.exists() else None
+            if store.records and old is not None and old != recipe(fn):
+                raise SweepMismatch(f"{store.out} holds a sweep of {old}, not {recipe(fn)}; use "
+                                    "another out folder or start afresh (resume=False)")
         else:
             store.clear()
         for case in cases:
             rec = store.records.get(case["case_id"])
             if rec is None:
                 continue
-            if not _same_inputs(rec["case"], case):
-                raise ValueError(
-                    f"{store.journal} holds case {case['case_id']!r} with other inputs "
-                    f"({rec['case']} against {case}); use another out folder or resume=False")
+            diff = _first_difference(rec["case"], case)
+            if diff:
+                raise SweepMismatch(
+                    f"{store.journal} holds case {case['case_id']!r} with other inputs ({diff});"
+                    " use another out folder or start afresh (resume=False)")
             if rec["status"] not in retry:
                 records[case["case_id"]] = rec
+        store.out.mkdir(parents=True, exist_ok=True)
+        meta.write_text(json.dumps({"recipe": recipe(fn), "cases": len(cases),
+                                    "timing_columns": list(timing)}, indent=1))
     todo = [c for c in cases if c["case_id"] not in records]
     resumed = len(records)
     show = progress if progress is not None else sys.stderr.isatty()
@@ -504,7 +535,6 @@ def run_sweep(fn: Callable[[dict], dict], cases: Sequence[dict], *,
             if a:
                 arrays[case["case_id"]] = a
     table = pd.DataFrame(rows)
-    timing = tuple(RUNNER_TIMING) + tuple(getattr(fn, "timing_columns", ()))
     dataset = _dataset(arrays, [r["case_id"] for r in rows], getattr(fn, "array_dims", {})) \
         if arrays else None
     if store is not None:
@@ -512,8 +542,6 @@ def run_sweep(fn: Callable[[dict], dict], cases: Sequence[dict], *,
         _write_atomic(store.out / "results.parquet", lambda p: table.to_parquet(p, index=False))
         if dataset is not None:
             _write_atomic(store.out / "trajectories.nc", lambda p: dataset.to_netcdf(p))
-        (store.out / "sweep.json").write_text(json.dumps(
-            {"cases": len(cases), "timing_columns": list(timing)}, indent=1))
     result = SweepResult(table=table, trajectories=dataset, out=store.out if store else None,
                          elapsed_s=time.perf_counter() - start, ran=len(records) - resumed,
                          resumed=resumed, workers=n_workers, timing_columns=timing)

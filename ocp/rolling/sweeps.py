@@ -21,7 +21,7 @@ from __future__ import annotations
 import inspect
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -293,7 +293,7 @@ class McCase:
     """
 
     scenario: McScenario
-    trajectories: bool = False
+    trajectories: bool = field(default=False, repr=False)  # not part of the recipe
     timing_columns = ("step_time_median_s", "step_time_p95_s", "step_time_max_s")
     array_dims = {"t": ("time",), "position": ("time", "xy"), "reference": ("time", "xy"),
                   "tau": ("step", "motor")}
@@ -452,7 +452,7 @@ class DesignCase:
     solver: str = "ipopt"
     no_slip: bool = False
     replay: bool = True
-    trajectories: bool = False
+    trajectories: bool = field(default=False, repr=False)  # not part of the recipe
     timing_columns = ("solve_time_s",)
     array_dims = {"t": ("node",), "position": ("node", "xy"), "tau": ("interval", "motor")}
 

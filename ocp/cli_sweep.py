@@ -1,0 +1,294 @@
+"""``sphererobot sweep mc|design``: Monte Carlo of closed-loop runs, designs against tasks."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import re
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import numpy as np
+
+from sphererobot.cli import (
+    CliError,
+    OneLineParser,
+    add_common,
+    choice,
+    floats,
+    number,
+    positive,
+    positive_int,
+    write_json,
+)
+
+from .cli_mpc import _path_arg, _push_arg
+
+__all__ = ["add_sweep", "run_design", "run_mc"]
+
+log = logging.getLogger(__name__)
+
+
+def _count(name: str):
+    """An argparse type: an integer >= 0."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not an integer") from None
+        if v < 0:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} must be >= 0")
+        return v
+
+    return parse
+
+
+def _scheduler_arg(text: str) -> str:
+    if re.fullmatch(r"(tcp|tls|inproc|ucx)://\S+", text):
+        return text
+    raise argparse.ArgumentTypeError(
+        f"--scheduler {text!r} must be an address like tcp://HOST:PORT")
+
+
+def _param_error_arg(text: str):
+    from .rolling.sweeps import ParamError
+
+    m = re.fullmatch(r"([a-z_]+)=(uniform|normal):([^:]+)(:abs)?", text)
+    if not m:
+        raise argparse.ArgumentTypeError(
+            f"--param-error {text!r} must be NAME=uniform:SCALE or NAME=normal:SCALE "
+            "(add :abs for an absolute error), e.g. shell_mass=uniform:0.1")
+    try:
+        return ParamError(name=m[1], kind=m[2], scale=float(m[3]), relative=not m[4])
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--param-error {text!r}: {exc}") from None
+
+
+def _design_param_arg(text: str):
+    """``NAME=V1,V2,...`` (grid values) or ``NAME=LO:HI`` (a range to sample)."""
+    from .rolling.sweeps import PARAM_FIELDS
+
+    name, _, values = text.partition("=")
+    if name not in PARAM_FIELDS:
+        raise argparse.ArgumentTypeError(
+            f"--param {text!r}: unknown parameter {name!r}; allowed: {', '.join(PARAM_FIELDS)}")
+    if ":" in values:
+        lo, hi = floats(2, "--param range")(values.replace(":", ","))
+        if lo > hi:
+            raise argparse.ArgumentTypeError(f"--param {text!r}: the range needs LO <= HI")
+        return name, (lo, hi)
+    return name, floats(None, "--param")(values)
+
+
+def _add_sweep_options(p: argparse.ArgumentParser) -> None:
+    add_common(p)
+    p.add_argument("--workers", type=positive_int("--workers"), default=2, metavar="K",
+                   help="processes of the embedded Dask cluster, one thread each (default 2)")
+    p.add_argument("--scheduler", type=_scheduler_arg, metavar="tcp://HOST:PORT",
+                   help="run on an existing Dask cluster instead")
+    p.add_argument("--serial", action="store_true", help="run in this process, without Dask")
+    p.add_argument("--time-limit", type=positive("--time-limit"), metavar="S",
+                   help="record a case running longer than S seconds as timed out")
+    p.add_argument("--no-resume", action="store_true",
+                   help="start afresh instead of skipping the cases already in --out")
+    p.add_argument("--trajectories", action="store_true",
+                   help="also write every case's arrays to trajectories.nc")
+
+
+def add_sweep(sub) -> None:
+    """Register ``sphererobot sweep`` with its kinds ``mc`` and ``design``."""
+    p = sub.add_parser(
+        "sweep", help="Monte Carlo of MPC runs, or designs against tasks, on Dask",
+        description="Run many cases on an embedded Dask cluster (or an existing one, or "
+                    "serially), writing each case as it finishes; rerunning the same command "
+                    "skips the cases already done. Writes results.parquet (a row per case), "
+                    "summary.json, a figure, and with --trajectories trajectories.nc.")
+    kinds = p.add_subparsers(dest="kind", metavar="KIND", parser_class=OneLineParser)
+    p.set_defaults(run=_no_kind)
+
+    mc = kinds.add_parser(
+        "mc", help="closed-loop MPC runs with random plant errors, noise and pushes",
+        description="Monte Carlo of sphererobot mpc: the scenario flags are the centre; each "
+                    "case draws its plant parameters (--param-error), its noise and a push "
+                    "(--push-random) from its own seed. A run fails when its largest tracking "
+                    "error exceeds --fail-max-error (or another limit given).")
+    mc.add_argument("--path", type=_path_arg, default="circle",
+                    help="line, circle, figure8, or FILE.csv of x,y waypoints (default circle)")
+    mc.add_argument("--radius", type=positive("--radius"), default=0.6, help="[m]")
+    mc.add_argument("--speed", type=positive("--speed"), default=0.3, help="[m/s]")
+    mc.add_argument("--duration", type=positive("--duration"), default=5.0, help="[s]")
+    mc.add_argument("--rate", type=positive("--rate"), default=20.0, metavar="HZ")
+    mc.add_argument("--horizon", type=positive_int("--horizon"), default=20, metavar="N")
+    mc.add_argument("--scheme", type=choice("scheme", ("rti", "full")), default="rti")
+    mc.add_argument("--mismatch", type=number("--mismatch", above=-0.5, below=1.0),
+                    default=0.0, metavar="F", help="centre of the plant's parameters, e.g. 0.1")
+    mc.add_argument("--noise", type=number("--noise", at_least=0.0), default=0.0,
+                    metavar="SIGMA", help="measurement noise [m]")
+    mc.add_argument("--push", type=_push_arg, metavar="T,FX,FY",
+                    help="the same 0.1 s push in every run [s, N, N]")
+    mc.add_argument("--push-random", type=floats(2, "--push-random"), metavar="FMIN,FMAX",
+                    help="a push per run: size uniform in [FMIN, FMAX] N, random direction, "
+                         "time uniform in the middle 60 %% of the run (replaces --push)")
+    mc.add_argument("--param-error", type=_param_error_arg, action="append", default=[],
+                    metavar="NAME=KIND:SCALE",
+                    help="a random plant error, e.g. shell_mass=uniform:0.1 (10 %%) or "
+                         "rolling_damping=normal:0.05:abs; repeat for more")
+    mc.add_argument("--n", type=positive_int("--n"), default=16, help="cases (default 16)")
+    mc.add_argument("--seed", type=_count("--seed"), default=0)
+    mc.add_argument("--fail-max-error", type=number("--fail-max-error", above=0), default=0.15,
+                    metavar="M", help="a run fails above this tracking error (default 0.15 m)")
+    mc.add_argument("--fail-rms-error", type=number("--fail-rms-error", above=0), metavar="M")
+    mc.add_argument("--fail-impacts", type=_count("--fail-impacts"), metavar="K",
+                    help="a run fails with more end-stop impacts than K")
+    _add_sweep_options(mc)
+    mc.set_defaults(run=run_mc)
+
+    d = kinds.add_parser(
+        "design", help="plan designs x tasks: feasible, infeasible or not converged",
+        description="Plan a grid (NAME=V1,V2,...) or a random sample (NAME=LO:HI with "
+                    "--samples) of design parameters against every target and horizon; "
+                    "record the outcome, objective, solve time, replay miss, peak torque and "
+                    "friction use.")
+    d.add_argument("--param", type=_design_param_arg, action="append", required=True,
+                   metavar="NAME=VALUES", help="e.g. moving_mass=0.2,0.25,0.3 or "
+                                               "moving_mass=0.2:0.3; repeat for more")
+    d.add_argument("--samples", type=positive_int("--samples"),
+                   help="random designs from the ranges (NAME=LO:HI)")
+    d.add_argument("--target", type=floats(2, "--target"), action="append", metavar="X,Y",
+                   help="a target [m] (repeat; default 1,0)")
+    d.add_argument("--horizons", type=floats(None, "--horizons"), default=[4.0],
+                   metavar="T1,T2", help="plan durations [s] (default 4)")
+    d.add_argument("--slopes", type=floats(None, "--slopes"), default=[0.0],
+                   metavar="DEG1,DEG2", help="floor slopes [deg] (default flat)")
+    d.add_argument("--intervals", type=positive_int("--intervals"), default=40)
+    d.add_argument("--solver", type=choice("solver", ("ipopt", "sqp-hpipm", "fatrop",
+                                                      "ipopt-exact")), default="ipopt")
+    d.add_argument("--no-slip", action="store_true", help="plan inside the friction cone")
+    d.add_argument("--no-replay", action="store_true", help="skip the cvodes replays")
+    d.add_argument("--seed", type=_count("--seed"), default=0)
+    d.add_argument("--map", type=lambda s: s.split(","), metavar="X,Y",
+                   help="two columns of the feasibility map (default the first two varied)")
+    _add_sweep_options(d)
+    d.set_defaults(run=run_design)
+
+
+@contextmanager
+def _user_input() -> Iterator[None]:
+    """A ``ValueError`` of checking the user's values (or a sweep folder that holds another
+    sweep) is bad input: one line, exit code 2. Raised later, while cases run, it is a bug."""
+    from .sweep import SweepMismatch
+
+    try:
+        yield
+    except SweepMismatch as exc:
+        raise CliError(str(exc).replace("resume=False", "--no-resume")) from exc
+
+
+def _checked(build):
+    try:
+        return build()
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+
+
+def _no_kind(args) -> int:
+    raise CliError("sphererobot sweep: a kind is required: mc or design")
+
+
+def _sweep_kwargs(args) -> dict:
+    if args.serial and args.scheduler:
+        raise CliError("sphererobot sweep: --serial and --scheduler exclude each other")
+    return {"out": args.out, "workers": args.workers, "scheduler": args.scheduler,
+            "serial": args.serial, "time_limit_s": args.time_limit,
+            "resume": not args.no_resume, "progress": True}
+
+
+def _where(result) -> str:
+    return "serially" if result.workers == 1 else f"on {result.workers} workers"
+
+
+def run_mc(args) -> int:
+    from .rolling.sweep_plots import error_histograms
+    from .rolling.sweeps import FailCriterion, McScenario, mc_cases, monte_carlo
+
+    scenario = _checked(lambda: McScenario(
+        preset=args.preset, path=args.path, radius=args.radius, speed=args.speed,
+        duration=args.duration, rate=args.rate, horizon=args.horizon, scheme=args.scheme,
+        mismatch=args.mismatch, noise=args.noise,
+        push=tuple(args.push) if args.push else None,
+        push_force=tuple(args.push_random) if args.push_random else None))
+    fail = FailCriterion(max_error_m=args.fail_max_error, rms_error_m=args.fail_rms_error,
+                         max_impacts=args.fail_impacts)
+    errors = tuple(args.param_error)
+    _checked(lambda: mc_cases(scenario, args.n, seed=args.seed, param_errors=errors))
+    _checked(scenario.reference)  # a CSV path that cannot be read fails here, not per case
+    with _user_input():
+        result = monte_carlo(scenario, args.n, seed=args.seed, param_errors=errors, fail=fail,
+                             trajectories=args.trajectories, **_sweep_kwargs(args))
+    t = result.table
+    c = result.counts()
+    ran = t[t["status"].isin(["ok", "failed"])]
+    summary = {**result.to_json(), "kind": "mc", "fail_max_error_m": args.fail_max_error}
+    if len(ran):
+        rms = 1e3 * np.asarray(ran["rms_error_m"], float)
+        worst = 1e3 * np.asarray(ran["max_error_m"], float)
+        summary.update(rms_error_median_m=float(np.median(rms)) / 1e3,
+                       max_error_p95_m=float(np.percentile(worst, 95)) / 1e3)
+        error_histograms(t, max_error_m=args.fail_max_error, path=args.out / "errors.png")
+    write_json(args.out / "summary.json", summary)
+    text = (f"sweep mc: {len(t)} cases of {scenario.path} ({result.ran} run, {result.resumed} "
+            f"resumed) in {result.elapsed_s:.1f} s {_where(result)}: {c['failed']} failed, "
+            f"{c['error']} errors, {c['timeout']} timeouts")
+    if len(ran):
+        text += (f"; RMS error median {np.median(rms):.1f} mm, largest error p95 "
+                 f"{np.percentile(worst, 95):.1f} mm")
+    print(text)
+    print(f"wrote {args.out}")
+    return 0
+
+
+def run_design(args) -> int:
+    from .rolling.sweep_plots import feasibility_map
+    from .rolling.sweeps import design_cases, design_sweep
+
+    grid, ranges = {}, {}
+    for name, values in args.param:
+        (ranges if isinstance(values, tuple) else grid)[name] = values
+    if grid and ranges:
+        raise CliError("sphererobot sweep design: give --param as all values (grid) or all "
+                       "ranges LO:HI (with --samples), not both")
+    if ranges and args.samples is None:
+        raise CliError("sphererobot sweep design: ranges (NAME=LO:HI) need --samples N")
+    space = {"grid": grid or None, "ranges": ranges or None, "samples": args.samples,
+             "targets": args.target or [(1.0, 0.0)], "horizons": args.horizons,
+             "slopes": args.slopes, "seed": args.seed}
+    _checked(lambda: design_cases(**space))
+    with _user_input():
+        result = design_sweep(
+            preset=args.preset, **space, intervals=args.intervals, solver=args.solver,
+            no_slip=args.no_slip, replay=not args.no_replay, trajectories=args.trajectories,
+            **_sweep_kwargs(args))
+    t = result.table
+    outcomes = t["outcome"].fillna(t["status"]) if "outcome" in t else t["status"]
+    counts = {k: int(v) for k, v in outcomes.value_counts().items()}
+    axes = args.map or _varied(t, [f"p_{n}" for n, _ in args.param] +
+                               ["target_x", "target_y", "horizon_s", "slope_deg"])
+    if len(axes) != 2 or not all(a in t.columns for a in axes):
+        raise CliError(f"--map {','.join(axes)}: needs two of the table's columns: "
+                       f"{', '.join(t.columns)}")
+    feasibility_map(t, *axes, path=args.out / "feasibility.png")
+    write_json(args.out / "summary.json", {**result.to_json(), "kind": "design",
+                                           "outcomes": counts, "map": axes})
+    print(f"sweep design: {len(t)} cases ({result.ran} run, {result.resumed} resumed) in "
+          f"{result.elapsed_s:.1f} s {_where(result)}: "
+          + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in sorted(counts.items())))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _varied(table, columns: list[str]) -> list[str]:
+    """The first two columns that take more than one value (padded with the first ones)."""
+    present = [c for c in columns if c in table.columns]
+    varied = [c for c in present if table[c].nunique() > 1]
+    return (varied + [c for c in present if c not in varied])[:2]

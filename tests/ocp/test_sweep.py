@@ -1,0 +1,156 @@
+"""The generic sweep runner: resume, recorded failures, serial equals distributed."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import ocp
+from ocp.sweep import SweepMismatch, case_seed, run_sweep, worker_cache
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def _rest_to_rest_solver():
+    """min int u^2 dt, q: 0 -> d at rest in 1 s, u piecewise constant on N = 20 intervals.
+
+    The continuous optimum costs 12 d^2; with N constant pieces it costs 12 d^2 N^2 / (N^2 - 1).
+    """
+    problem = ocp.Problem(model=ocp.DoubleIntegrator(), horizon=1.0, intervals=20,
+                          stage_cost=lambda x, u, r: u[0] ** 2,
+                          terminal_constraints=lambda x, r: x - r[0:2], n_ref=2)
+    solver = ocp.build_solver(ocp.transcribe(problem, ocp.MultipleShooting()),
+                              ocp.SolverOptions(solver="ipopt", hessian="exact"))
+    return solver, time.perf_counter_ns()  # the stamp tells one build from another
+
+
+COST = 12 * 400 / 399  # the optimum's cost per squared distance, N = 20
+
+
+def plan_case(case: dict) -> dict:
+    """A double-integrator plan to a distance drawn from the case's seed."""
+    if case.get("raise"):
+        raise RuntimeError(f"case {case['case_id']} refuses")
+    if case.get("hang"):
+        while True:
+            time.sleep(0.01)
+    solver, stamp = worker_cache(("di-rest-to-rest",), _rest_to_rest_solver)
+    d = float(np.random.default_rng(case["seed"]).uniform(0.5, 2.0))
+    refs = np.tile([d, 0.0], (21, 1))
+    res = solver.solve(np.zeros(2), refs=refs)
+    return {"distance": d, "cost": float(res.cost), "success": bool(res.success),
+            "build": stamp, "q": np.asarray(res.x)[:, 0]}
+
+
+plan_case.timing_columns = ("build",)
+
+
+def _cases(n: int, seed: int = 3, extra: dict | None = None) -> list[dict]:
+    extra = extra or {}
+    return [{"case_id": i, "seed": case_seed(seed, i), **extra.get(i, {})} for i in range(n)]
+
+
+def test_run_sweep__rows_are_the_known_answers():
+    result = run_sweep(plan_case, _cases(3), serial=True)
+    t = result.table
+    assert list(t["status"]) == ["ok"] * 3
+    assert np.allclose(t["cost"], COST * t["distance"] ** 2, rtol=1e-6)
+    assert t["build"].nunique() == 1  # one solver built for all cases in the process
+    q = result.trajectories["q"].values
+    assert q.shape == (3, 21) and np.allclose(q[:, -1], t["distance"])
+
+
+def test_run_sweep__failed_case_recorded_and_sweep_goes_on(tmp_path):
+    cases = _cases(5, extra={1: {"raise": True}, 3: {"hang": True}})
+    result = run_sweep(plan_case, cases, serial=True, time_limit_s=0.5, out=tmp_path,
+                       criterion=lambda row: "too far" if row["distance"] > 1.5 else None)
+    t = result.table.set_index("case_id")
+    assert t.loc[1, "status"] == "error" and "RuntimeError: case 1 refuses" in t.loc[1, "reason"]
+    assert t.loc[3, "status"] == "timeout" and 0.5 <= t.loc[3, "elapsed_s"] < 2.0
+    ran = t.drop(index=[1, 3])
+    expect = np.where(ran["distance"] > 1.5, "failed", "ok")
+    assert list(ran["status"]) == list(expect)
+    assert np.allclose(ran["cost"], COST * ran["distance"] ** 2, rtol=1e-6)
+    assert result.counts()["error"] == 1 and result.counts()["timeout"] == 1
+    assert (tmp_path / "results.parquet").exists()
+
+
+def test_run_sweep__resume_skips_done_cases_and_gives_the_same_table(tmp_path):
+    whole = run_sweep(plan_case, _cases(6), serial=True)
+    ran, stop_after = [], [4]
+
+    def counted(case):
+        if len(ran) == stop_after[0]:
+            raise KeyboardInterrupt  # the user stops the sweep
+        ran.append(case["case_id"])
+        return plan_case(case)
+
+    counted.timing_columns = plan_case.timing_columns
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(counted, _cases(6), serial=True, out=tmp_path)
+    assert len((tmp_path / "journal.jsonl").read_text().splitlines()) == 4
+    with open(tmp_path / "journal.jsonl", "a") as fh:
+        fh.write('{"case": {"case_id": 4, "se')  # a line cut short by a crash
+    ran.clear()
+    stop_after[0] = 99
+    resumed = run_sweep(counted, _cases(6), serial=True, out=tmp_path)
+    assert ran == [4, 5] and (resumed.ran, resumed.resumed) == (2, 4)
+    assert resumed.comparable().equals(whole.comparable())
+    again = run_sweep(counted, _cases(6), serial=True, out=tmp_path)
+    assert again.ran == 0 and ran == [4, 5]
+    stored = xr.open_dataset(tmp_path / "trajectories.nc")
+    assert np.allclose(stored["q"].values, whole.trajectories["q"].values)
+
+
+def test_run_sweep__new_criterion_reclassifies_a_resumed_sweep(tmp_path):
+    first = run_sweep(plan_case, _cases(4), serial=True, out=tmp_path)
+    assert set(first.table["status"]) == {"ok"}
+    strict = run_sweep(plan_case, _cases(4), serial=True, out=tmp_path,
+                       criterion=lambda row: "cost" if row["cost"] > 12 else None)
+    assert strict.ran == 0
+    assert list(strict.table["status"]) == ["failed" if c > 12 else "ok"
+                                            for c in first.table["cost"]]
+
+
+def test_run_sweep__other_inputs_under_a_recorded_id_are_refused(tmp_path):
+    run_sweep(plan_case, _cases(2), serial=True, out=tmp_path)
+    with pytest.raises(SweepMismatch, match="seed"):
+        run_sweep(plan_case, _cases(2, seed=4), serial=True, out=tmp_path)
+    fresh = run_sweep(plan_case, _cases(2, seed=4), serial=True, out=tmp_path, resume=False)
+    assert fresh.ran == 2
+
+
+@pytest.mark.parametrize("cases, match", [
+    ([{"case_id": 1}, {"case_id": 1}], "not unique"),
+    ([{"seed": 1}], "case_id"),
+    ([{"case_id": 1, "x": [1, 2]}], "'x' is a list"),
+])
+def test_run_sweep__bad_cases_raise_value_error(cases, match):
+    with pytest.raises(ValueError, match=match):
+        run_sweep(plan_case, cases, serial=True)
+
+
+def test_case_seed__rejects_negative():
+    with pytest.raises(ValueError, match="seed=-1"):
+        case_seed(-1, 0)
+
+
+@pytest.mark.slow
+def test_run_sweep__serial_equals_distributed_on_two_workers():
+    cloudpickle = pytest.importorskip("cloudpickle")
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests
+    cases = _cases(8, extra={2: {"raise": True}, 5: {"hang": True}})
+    serial = run_sweep(plan_case, cases, serial=True, time_limit_s=1.0)
+    dist = run_sweep(plan_case, cases, workers=2, time_limit_s=1.0)
+    assert dist.workers == 2
+    assert serial.comparable().equals(dist.comparable())
+    assert list(dist.table["status"]).count("ok") == 6
+    t = dist.table[dist.table["status"] == "ok"]
+    assert t["worker"].nunique() == 2  # both workers ran cases ...
+    assert t.groupby("worker")["build"].nunique().max() == 1  # ... each built its solver once
+    assert np.array_equal(serial.trajectories["q"].values, dist.trajectories["q"].values,
+                          equal_nan=True)
