@@ -22,6 +22,7 @@ from matplotlib.ticker import MaxNLocator
 
 from .geometry import RAIL_DIRECTIONS
 from .model import SphereRobot
+from .plotting import MASS_MARKERS
 from .results import Trajectory, load_trajectory
 
 __all__ = ["MASS_COLORS", "Scene", "animate", "frame_times", "scene"]
@@ -31,9 +32,9 @@ log = logging.getLogger(__name__)
 #: Colours of masses 1-4, as in :func:`sphererobot.plotting.plot_masses` (the default cycle).
 MASS_COLORS = ("C0", "C1", "C2", "C3")
 _SUFFIXES = (".gif", ".mp4")
-#: Markers and sizes [pt] of masses 1-4: masses that meet (at the centre, say) stay visible
-#: as nested markers, the smaller drawn on top.
-_MASS_MARKERS = (("o", 14), ("s", 11), ("D", 8.5), ("^", 6.5))
+#: Marker sizes [pt] of masses 1-4 (shapes: :data:`sphererobot.plotting.MASS_MARKERS`):
+#: masses that meet (at the centre, say) stay visible as nested markers, the smaller on top.
+_MASS_SIZES = (14, 11, 8.5, 6.5)
 #: Paths longer than this many radii are followed by the camera rather than framed whole.
 _FOLLOW_SPAN = 8.0
 #: Masses closer than this many radii share one label ("2,3,4").
@@ -231,8 +232,8 @@ def scene(trajectory: Trajectory, times: np.ndarray, *, size: int = 720, dpi: fl
     shell[-1].set_color("0.7")
     rails = [ax.plot([], [], [], color=MASS_COLORS[i], lw=1.4, alpha=0.7, zorder=4)[0]
              for i in range(4)]
-    dots = [ax.plot([], [], [], _MASS_MARKERS[i][0], color=MASS_COLORS[i],
-                    ms=_MASS_MARKERS[i][1], mec="white", mew=0.8, label=f"mass {i + 1}",
+    dots = [ax.plot([], [], [], MASS_MARKERS[i], color=MASS_COLORS[i],
+                    ms=_MASS_SIZES[i], mec="white", mew=0.8, label=f"mass {i + 1}",
                     zorder=5 + i)[0] for i in range(4)]
     labels = [ax.text(0, 0, 0, "", fontsize=9, fontweight="bold", zorder=10) for _ in range(4)]
     handles, names = ax.get_legend_handles_labels()

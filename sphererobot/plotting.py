@@ -19,13 +19,14 @@ import numpy as np  # noqa: E402
 
 from .simulation import SimulationResult  # noqa: E402
 
-__all__ = ["energy_balance", "mark_events", "mass_style", "outside_legend", "plot_energy",
-           "plot_masses", "plot_path", "plot_rail_positions", "plot_residual",
+__all__ = ["MASS_MARKERS", "energy_balance", "mark_events", "mass_style", "outside_legend",
+           "plot_energy", "plot_masses", "plot_path", "plot_rail_positions", "plot_residual",
            "save_simulation_figures"]
 
 _COLOURS = ("C0", "C1", "C2", "C3")
 _STYLES = ("-", "--", "-.", ":")
-_MARKERS = ("o", "s", "^", "v")
+#: Markers of masses 1-4 wherever a mass is drawn as a point (plots and animation).
+MASS_MARKERS = ("o", "s", "D", "^")
 
 
 def mass_style(i: int, *, markers: int = 0, n: int | None = None) -> dict:
@@ -37,7 +38,7 @@ def mass_style(i: int, *, markers: int = 0, n: int | None = None) -> dict:
     style = {"color": _COLOURS[i % 4], "ls": _STYLES[i % 4]}
     if markers > 0 and n:
         step = max(1, n // markers)
-        style.update(marker=_MARKERS[i % 4], ms=4, markevery=(min(i * step // 4, n - 1), step))
+        style.update(marker=MASS_MARKERS[i % 4], ms=4, markevery=(min(i * step // 4, n - 1), step))
     return style
 
 

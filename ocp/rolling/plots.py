@@ -20,14 +20,13 @@ import numpy as np
 from matplotlib.patches import Circle
 
 from sphererobot import SphereRobot
-from sphererobot.plotting import mass_style, outside_legend, plot_rail_positions
+from sphererobot.plotting import MASS_MARKERS, mass_style, outside_legend, plot_rail_positions
 
 from .planning import Plan
 
 __all__ = ["centre_velocity", "plan_figure", "plot_plan_masses", "plot_plan_path",
            "plot_plan_torques", "plot_plan_velocity", "save_plan_figure"]
 
-_MARKERS = ("o", "s", "^", "v")
 
 
 def _robot(plan: Plan, robot: SphereRobot | None) -> SphereRobot:
@@ -91,7 +90,7 @@ def plot_plan_path(plan: Plan, ax=None, *, robot: SphereRobot | None = None,
         for i in range(4):
             st = mass_style(i)
             ax.plot([c[0], tips[0, i]], [c[1], tips[1, i]], color=st["color"], lw=0.9, zorder=3)
-            ax.plot(*tips[:, i], marker=_MARKERS[i], color=st["color"], ms=4, ls="none",
+            ax.plot(*tips[:, i], marker=MASS_MARKERS[i], color=st["color"], ms=4, ls="none",
                     zorder=4, label=f"mass {i + 1}" if j == 0 else None)
         if last_label is not None and np.linalg.norm(c - last_label) < 0.15 * span:
             continue
