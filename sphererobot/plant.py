@@ -64,6 +64,10 @@ class Plant:
         End-stop impacts since the last :meth:`reset`.
     energy_lost : float
         Kinetic energy lost in those impacts [J].
+    lift_offs : int
+        Impacts whose impulse would lift the shell off the floor (a mass hitting an upper
+        stop fast): the floor would have to pull, which this model, with the centre at a
+        fixed height, does (a MuJoCo shell hops instead). Logged as warnings.
     """
 
     robot: SphereRobot
@@ -72,6 +76,7 @@ class Plant:
     end_stop: EndStop = "momentum"
     impacts: int = 0
     energy_lost: float = 0.0
+    lift_offs: int = 0
     _integrators: dict = field(default_factory=dict, repr=False)
     _torques: dict = field(default_factory=dict, repr=False)
     _stopped: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
@@ -98,6 +103,12 @@ class Plant:
         nu = x[robot.nx - 7:]
         mass_matrix, _ = ca.hessian(robot.energy(x), nu)
         self._mass_matrix = ca.Function("mass_matrix", [x], [mass_matrix], ["x"], ["M"])
+        # The floor's impulse in an impact is the change of the robot's vertical momentum
+        # (the centre stays at its height): it must push, or the shell would leave the floor.
+        rates = robot.f(x, ca.DM.zeros(4))  # the coordinates' rates do not need the forces
+        heights = robot.mass_positions(x)[2, :]
+        p_z = robot.params.moving_mass * ca.sum2(ca.jtimes(heights, x, rates))
+        self._vertical_momentum = ca.Function("vertical_momentum", [x], [p_z])
 
     # -- dynamics with some masses held by their stops ----------------------------------------
     def _held_torque(self, held: tuple[int, ...]):
@@ -173,6 +184,7 @@ class Plant:
         self._stopped[:] = 0
         self.impacts = 0
         self.energy_lost = 0.0
+        self.lift_offs = 0
 
     def mass_matrix(self, x: np.ndarray) -> np.ndarray:
         """``M(x)`` (7 x 7) of the generalised speeds ``(w, d_dot)`` (the state's last seven)."""
@@ -277,9 +289,15 @@ class Plant:
                         self.impacts += 1
                         log.info("mass %d hit its stop at %s at %.3g m/s", i + 1,
                                  "rail_max" if end > 0 else "rail_min", speed)
-                energy = float(self.robot.energy(x))
+                energy, p_z = float(self.robot.energy(x)), float(self._vertical_momentum(x))
                 x, self._stopped[:] = self._impact(x, stops)
                 self.energy_lost += energy - float(self.robot.energy(x))
+                floor_impulse = float(self._vertical_momentum(x)) - p_z
+                if floor_impulse < -1e-9:
+                    self.lift_offs += 1
+                    log.warning("an end-stop impact would lift the shell off the floor (the "
+                                "floor would pull with %.3g N s); the model keeps it down",
+                                -floor_impulse)
                 remaining -= hi
                 if remaining <= 1e-12:
                     break

@@ -135,6 +135,19 @@ def test_plant__coupled_masses_on_stops_come_to_rest_instead_of_chattering() -> 
     assert np.all((x[robot.rail_indices] >= p.rail_min) & (x[robot.rail_indices] <= p.rail_max))
 
 
+@pytest.mark.parametrize(("rail", "lifts"), [(0, 1), (1, 0)])
+def test_plant__impact_that_would_lift_the_shell_is_reported(robot, rail, lifts) -> None:
+    # Rail 1 points up: its mass hitting rail_max throws the robot upwards (the floor would
+    # have to pull); rail 2 points down and out, so the floor pushes back.
+    plant = Plant(robot, tol=1e-10)
+    x = rest_state(robot)
+    extra = np.eye(4)[rail]
+    for _ in range(12):
+        x = plant.step(x, np.asarray(robot.holding_torque(x), dtype=float).ravel() + extra, 0.05)
+    assert plant.impacts == 1
+    assert plant.lift_offs == lifts
+
+
 def test_plant__bad_end_stop_raises_naming_it(robot) -> None:
     with pytest.raises(ValueError, match="end_stop='elastic'"):
         Plant(robot, end_stop="elastic")
