@@ -1,0 +1,158 @@
+"""The robot's sweeps: Monte Carlo of closed-loop runs, designs against tasks, the command."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ocp.cli import commands
+from ocp.cli_sweep import add_sweep
+from ocp.rolling import RollTask, build_planner
+from ocp.rolling.sweeps import (
+    DesignCase,
+    FailCriterion,
+    McCase,
+    McScenario,
+    ParamError,
+    design_cases,
+    design_sweep,
+    mc_cases,
+    monte_carlo,
+)
+from ocp.sweep import run_sweep
+from sphererobot import RobotParams, SphereRobot
+from sphererobot.cli import run
+
+pytestmark = pytest.mark.timeout(180)
+
+
+def _cli(argv):
+    extra = commands()
+    return run(argv, extra=extra if add_sweep in extra else [*extra, add_sweep])
+
+
+def test_mc_cases__draws_are_per_case_and_within_their_bounds():
+    sc = McScenario(duration=2.0, push_force=(1.0, 3.0))
+    errors = (ParamError(name="shell_mass", scale=0.1),
+              ParamError(name="rolling_damping", kind="normal", scale=0.05, relative=False))
+    cases = mc_cases(sc, 40, seed=2, param_errors=errors)
+    m = np.array([c["plant_shell_mass"] for c in cases])
+    assert np.all((0.9 <= m) & (m <= 1.1)) and m.std() > 0.03  # uniform +-10 % of M = 1 kg
+    assert all(c["plant_rolling_damping"] >= 0 for c in cases)  # impossible robots redrawn
+    force = np.hypot([c["push_fx_n"] for c in cases], [c["push_fy_n"] for c in cases])
+    t = np.array([c["push_t_s"] for c in cases])
+    assert np.all((1.0 <= force) & (force <= 3.0)) and np.all((0.4 <= t) & (t <= 1.6))
+    assert mc_cases(sc, 5, seed=2, param_errors=errors) == cases[:5]  # same seed, same cases
+    assert len({c["noise_seed"] for c in cases}) == 40
+
+
+def test_mc__a_run_pushed_off_its_path_is_failed_not_ok():
+    sc = McScenario(duration=2.0, noise=1e-3)
+    cases = mc_cases(sc, 2)
+    cases[1].update(push_t_s=0.5, push_fx_n=40.0, push_fy_n=0.0)  # 4 N s on a 2 kg robot
+    result = run_sweep(McCase(scenario=sc), cases, serial=True, criterion=FailCriterion())
+    calm, pushed = result.table.iloc[0], result.table.iloc[1]
+    assert calm["status"] == "ok" and calm["max_error_m"] < 0.05
+    assert pushed["status"] == "failed" and pushed["max_error_m"] > 0.15
+    assert pushed["reason"].startswith("max tracking error")
+    loose = run_sweep(McCase(scenario=sc), cases, serial=True,
+                      criterion=FailCriterion(max_error_m=10.0))
+    assert list(loose.table["status"]) == ["ok", "ok"]
+
+
+@pytest.mark.slow
+def test_mc__same_seed_same_rows_serial_or_on_two_workers():
+    sc = McScenario(duration=1.5, noise=1e-3, push_force=(0.5, 3.0))
+    errors = (ParamError(name="shell_mass", scale=0.2),
+              ParamError(name="moving_mass", kind="normal", scale=0.05))
+    serial = monte_carlo(sc, 4, seed=5, param_errors=errors, serial=True, trajectories=True)
+    dist = monte_carlo(sc, 4, seed=5, param_errors=errors, workers=2, trajectories=True)
+    assert dist.workers == 2 and dist.table["worker"].nunique() == 2
+    pd.testing.assert_frame_equal(serial.comparable(), dist.comparable(), check_exact=True)
+    assert np.array_equal(serial.trajectories["position"].values,
+                          dist.trajectories["position"].values)
+    assert serial.table["rms_error_m"].nunique() == 4  # the cases really differ
+
+
+def test_design__feasible_and_infeasible_are_told_apart_and_plans_match_direct_ones():
+    result = design_sweep(grid={"moving_mass": [0.25]}, targets=[(1.0, 0.5), (3.0, 0.0)],
+                          horizons=[4.0], serial=True, trajectories=True)
+    t = result.table.set_index("target_x")
+    ok, far = t.loc[1.0], t.loc[3.0]
+    assert ok["outcome"] == "feasible" and ok["status"] == "ok"
+    assert ok["replay_miss_m"] < 1e-3  # the cvodes replay lands on the target
+    assert 0 < ok["peak_torque_nm"] <= RobotParams.paper().torque_limit * (1 + 1e-6)
+    assert 0 < ok["friction_use"] < 1 and ok["min_normal_n"] > 0
+    # 3 m rest to rest in 4 s needs 0.75 m/s^2; the centre of mass allows about 1 m/s^2 at most
+    assert far["outcome"] == "infeasible" and far["status"] == "failed"
+    end = result.trajectories["position"].sel(case="d0-t0").values[-1]
+    assert np.allclose(end, [1.0, 0.5], atol=1e-6)  # rows are in the task's own frame
+    # The translated roll is the roll planned from the origin itself.
+    direct = build_planner(SphereRobot(RobotParams.paper(), "quaternion"),
+                           RollTask(target=(1.0, 0.5), horizon=4.0)).solve()
+    assert ok["objective"] == pytest.approx(direct.result.cost, rel=1e-5)
+
+
+def test_design_cases__grid_and_sample_and_bad_names():
+    grid = design_cases(grid={"moving_mass": [0.2, 0.3], "radius": [1.0]},
+                        targets=[(1, 0), (2, 0)], horizons=[3, 4])
+    assert len(grid) == 2 * 1 * 2 * 2 and len({c["case_id"] for c in grid}) == 8
+    sample = design_cases(ranges={"moving_mass": (0.2, 0.3)}, samples=5, seed=1)
+    m = [c["p_moving_mass"] for c in sample]
+    assert len(set(m)) == 5 and all(0.2 <= v <= 0.3 for v in m)
+    with pytest.raises(ValueError, match="unknown parameter.*mass_moving"):
+        design_cases(grid={"mass_moving": [0.2]})
+    with pytest.raises(ValueError, match="samples"):
+        design_cases(ranges={"moving_mass": (0.2, 0.3)})
+    assert DesignCase().timing_columns == ("solve_time_s",)
+
+
+def test_cli_sweep_mc__writes_the_table_and_resumes(tmp_path, capsys):
+    argv = ["sweep", "mc", "--n", "2", "--duration", "1", "--noise", "1e-3", "--serial",
+            "--param-error", "shell_mass=uniform:0.1", "--out", str(tmp_path)]
+    assert _cli(argv) == 0
+    first = capsys.readouterr().out
+    assert "2 run, 0 resumed" in first and "0 failed" in first
+    table = pd.read_parquet(tmp_path / "results.parquet")
+    assert len(table) == 2 and set(table["status"]) == {"ok"}
+    assert (tmp_path / "errors.png").stat().st_size > 1000
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["cases"] == 2 and summary["ok"] == 2
+    assert _cli(argv) == 0
+    assert "0 run, 2 resumed" in capsys.readouterr().out
+    other = [a if a != "1e-3" else "2e-3" for a in argv]  # another scenario, same folder
+    assert _cli(other) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--no-resume" in err[0]
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["sweep", "mc", "--param-error", "mass=uniform:0.1"], "unknown parameter 'mass'"),
+    (["sweep", "mc", "--param-error", "shell_mass=gauss:0.1"], "NAME=uniform:SCALE"),
+    (["sweep", "mc", "--scheduler", "localhost:8786"], "tcp://HOST:PORT"),
+    (["sweep", "mc", "--push-random", "3,1"], "push_force"),
+    (["sweep", "design", "--param", "moving_mass=0.2:0.3"], "--samples"),
+    (["sweep"], "a kind is required"),
+])
+def test_cli_sweep__bad_input_is_one_line_and_exit_2(argv, needle, tmp_path, capsys):
+    assert _cli([*argv, "--out", str(tmp_path)] if len(argv) > 1 else argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0]
+
+
+def test_cli_sweep_design__writes_the_feasibility_map(tmp_path, capsys):
+    argv = ["sweep", "design", "--param", "torque_limit=1,5", "--target", "1,0", "--serial",
+            "--no-replay", "--out", str(tmp_path)]
+    assert _cli(argv) == 0
+    assert "1 feasible" in capsys.readouterr().out
+    table = pd.read_parquet(tmp_path / "results.parquet")
+    assert list(table["p_torque_limit"]) == [1.0, 5.0]
+    # 1 N m is too little for this roll (it needs about 2.7 N m): planned against the design's
+    # own torque limit, not the preset's.
+    assert list(table["outcome"] == "feasible") == [False, True]
+    assert table["peak_torque_nm"].iloc[0] <= 1.0 + 1e-6
+    assert (tmp_path / "feasibility.png").stat().st_size > 1000
+    assert json.loads((tmp_path / "summary.json").read_text())["map"][0] == "p_torque_limit"
