@@ -128,6 +128,7 @@ def run_loop(*, x0: np.ndarray, steps: int, dt: float,
     xs, us, ms, times, iters, oks, fbs, status = [np.asarray(x0, float)], [], [], [], [], [], \
         [], []
     reason = None
+    nu = 0  # known from the first control computed, even when no step completes
     try:
         with interrupt.deferred():
             for k in range(steps):
@@ -139,6 +140,7 @@ def run_loop(*, x0: np.ndarray, steps: int, dt: float,
                 u = np.asarray(res.u, dtype=float)
                 if saturate is not None:
                     u = saturate(u)
+                nu = u.size
                 try:
                     x_next = np.asarray(plant(xs[-1], u, t, dt), dtype=float)
                 except RuntimeError as exc:
@@ -170,7 +172,6 @@ def run_loop(*, x0: np.ndarray, steps: int, dt: float,
     if reason is not None:
         log.warning("closed loop stopped after %d of %d steps: %s", K, steps, reason)
     xs = xs[:K + 1]
-    nu = len(us[0]) if us else 0
     return LoopLog(
         t=np.arange(K + 1) * dt, x=np.array(xs), u=np.array(us).reshape(K, nu),
         measured=np.array(ms).reshape(K, -1) if ms else np.zeros((0, len(x0))),

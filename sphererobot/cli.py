@@ -36,7 +36,7 @@ log = logging.getLogger(__name__)
 #: a value past them builds for minutes, allocates gigabytes or overflows.
 LIMITS = {
     "duration_s": 3600.0,  # simulate and mpc run length
-    "samples": 200_000,  # simulate: --duration / --dt
+    "samples": 400_000,  # simulate: --duration / --dt (3600 s at the default 0.01 s)
     "euler_rad": 1e3,  # |initial Euler angle|
     "rate_rad_s": 1e3,  # |initial Euler rate|
     "torque_Nm": 1e3,  # |constant torque| of simulate
