@@ -63,7 +63,10 @@ class EstimatorTuning:
     ----------
     attitude_noise, position_noise, rail_noise : float
         Process noise intensities on the attitude [rad^2/s], on ``x, y`` [m^2/s] and on the
-        ``d_i`` [m^2/s]: kinematics, nearly exact.
+        ``d_i`` [m^2/s]: kinematics, nearly exact; but odometry scales with the radius, so a
+        radius 1 % off (the benchmark's plant) makes 4 mm/s of error at 0.4 m/s, which
+        ``position_noise = 1e-5`` covers (the reported 1-sigma then matches the error: 4.6
+        against 5.7 mm RMS on the benchmark, where 1e-8 reported 1.8 against 8.2 mm).
     rate_noise, rail_rate_noise : float
         On the body rates [(rad/s)^2/s] and the rail speeds [(m/s)^2/s]: the model's error in
         the accelerations (a plant off by 10 % errs by about that much).
@@ -81,10 +84,10 @@ class EstimatorTuning:
     """
 
     attitude_noise: float = 1e-8
-    position_noise: float = 1e-8
+    position_noise: float = 1e-5
     rail_noise: float = 1e-8
-    rate_noise: float = 2e-2
-    rail_rate_noise: float = 2e-2
+    rate_noise: float = 2e-3
+    rail_rate_noise: float = 2e-3
     bias_noise: float | None = None
     accel_std_floor: float = 0.05
     initial_attitude_std: float = 0.01
