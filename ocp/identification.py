@@ -1,0 +1,257 @@
+"""Parameter identification on any model ``f(x, u, p)``: multiple-shooting least squares.
+
+Given a logged run (the controls held over each sample interval and measurements at the
+sample times), the states at every sample and the chosen parameters are the decision
+variables; the cost is the sum of squared measurement residuals, each divided by its noise
+standard deviation; the shooting defects ``x_{k+1} - F(x_k, u_k, p)`` are equality
+constraints (Bock and Plitt's multiple shooting, as in Bock, "Recent advances in parameter
+identification techniques for ODE", 1983). It is solved by a constrained Gauss-Newton
+method: each iteration solves the sparse KKT system of the linearised problem.
+
+The parameters' covariance is the parameter block of the inverse of that KKT matrix at the
+solution (the constrained Gauss-Newton covariance: exact for a linear model with Gaussian
+noise of the stated standard deviations; the first-order approximation otherwise).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+__all__ = ["FitMeasurement", "FitResult", "fit_parameters"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True, eq=False)
+class FitMeasurement:
+    """A logged signal: ``y = h(x[, u[, p]]) + v``, noise standard deviation ``std``.
+
+    Parameters
+    ----------
+    name : str
+    h : casadi.Function
+        ``x -> y``, ``(x, u) -> y`` or ``(x, u, p) -> y``; ``u`` is the control held over
+        the interval that ends at the sample.
+    std : array_like (ny,)
+    """
+
+    name: str
+    h: ca.Function
+    std: np.ndarray
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.h, ca.Function) or self.h.n_in() not in (1, 2, 3):
+            raise ValueError(f"measurement {self.name!r}: h must be a casadi.Function of x, "
+                             "(x, u) or (x, u, p)")
+        std = np.asarray(self.std, dtype=float).ravel()
+        ny = self.h.size1_out(0)
+        if std.size == 1:
+            std = np.full(ny, float(std[0]))
+        if std.size != ny or not np.all(np.isfinite(std)) or np.any(std <= 0):
+            raise ValueError(f"measurement {self.name!r}: std={std.tolist()} must be {ny} "
+                             "finite numbers > 0")
+        object.__setattr__(self, "std", std)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FitResult:
+    """Estimated parameters with standard deviations, the fitted states and the residuals.
+
+    ``estimate`` and ``std`` are in the parameters' units; ``residual_rms`` is the RMS of the
+    normalised residuals (about 1 when the stated noise is right and the model fits);
+    ``p`` the full parameter vector at the estimate.
+    """
+
+    names: tuple[str, ...]
+    estimate: np.ndarray
+    std: np.ndarray
+    initial: np.ndarray
+    p: np.ndarray
+    x: np.ndarray
+    residuals: dict
+    residual_rms: float
+    max_defect: float
+    iterations: int
+    converged: bool
+    status: str
+    solve_time_s: float
+
+    def to_json(self) -> dict:
+        """Estimates and figures by name (no arrays but the residual RMS per signal)."""
+        return {"parameters": {n: {"estimate": float(e), "std": float(s), "initial": float(i)}
+                               for n, e, s, i in zip(self.names, self.estimate, self.std,
+                                                     self.initial)},
+                "residual_rms": self.residual_rms,
+                "residual_rms_by_signal": {k: float(np.sqrt(np.nanmean(v**2)))
+                                           for k, v in self.residuals.items()},
+                "max_defect": self.max_defect, "iterations": self.iterations,
+                "converged": self.converged, "status": self.status,
+                "solve_time_s": self.solve_time_s}
+
+
+def _rk4(f, x, u, dt, p, substeps: int):
+    h = dt / substeps
+    for _ in range(substeps):
+        k1 = f(x, u, p)
+        k2 = f(x + h / 2 * k1, u, p)
+        k3 = f(x + h / 2 * k2, u, p)
+        k4 = f(x + h * k3, u, p)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
+                   y: Mapping[str, np.ndarray], p_nominal, directions, names: Sequence[str],
+                   x_guess, substeps: int = 1, max_iter: int = 30,
+                   tol: float = 1e-9) -> FitResult:
+    """Fit parameters to a logged run by multiple-shooting least squares.
+
+    Parameters
+    ----------
+    model : object with ``nx``, ``nu`` and ``f(x, u, p)``
+    measurements : sequence of FitMeasurement
+    t : (K + 1,) sample times [s], strictly increasing.
+    u : (K, nu) controls, ``u[k]`` held over ``[t[k], t[k+1])``.
+    y : name -> (K, ny) readings at ``t[1:]``; NaN marks a sample the sensor did not take.
+    p_nominal : (np,) the parameter vector the fit starts from.
+    directions : (np, n_fit)
+        The fitted parameters: ``p = p_nominal + directions @ theta``, ``theta = 0`` at the
+        start. A column with one entry fits one parameter (scale it to its size); several
+        entries tie parameters (for instance all three principal inertias by one factor).
+    names : n_fit labels of the columns.
+    x_guess : (K + 1, nx) initial guess of the states.
+    substeps : RK4 sub-steps per sample interval.
+    max_iter, tol : Gauss-Newton iterations, and the tolerance on the step and the defects.
+
+    Returns
+    -------
+    FitResult
+        ``estimate`` and ``std`` of ``theta``'s columns expressed as the parameter that the
+        column's largest entry points to (``p_nominal[i] + directions[i, j] theta_j``).
+    """
+    t = np.asarray(t, dtype=float).ravel()
+    u = np.atleast_2d(np.asarray(u, dtype=float))
+    K = t.size - 1
+    nx, nu = int(model.nx), int(model.nu)
+    if K < 1 or u.shape != (K, nu):
+        raise ValueError(f"u must be ({K}, {nu}) for {K + 1} sample times, got {u.shape}")
+    if np.any(np.diff(t) <= 0):
+        raise ValueError("t must be strictly increasing")
+    p0 = np.asarray(p_nominal, dtype=float).ravel()
+    D = np.atleast_2d(np.asarray(directions, dtype=float))
+    if D.shape[0] != p0.size or D.shape[1] != len(names) or D.shape[1] < 1:
+        raise ValueError(f"directions must be ({p0.size}, {len(names)}), got {D.shape}")
+    xg = np.asarray(x_guess, dtype=float)
+    if xg.shape != (K + 1, nx):
+        raise ValueError(f"x_guess must be ({K + 1}, {nx}), got {xg.shape}")
+    nth = D.shape[1]
+
+    xs, us, dts, ps = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("dt"), \
+        ca.SX.sym("p", p0.size)
+    F = ca.Function("F", [xs, us, dts, ps], [_rk4(model.f, xs, us, dts, ps, substeps)])
+    X = ca.MX.sym("X", nx, K + 1)
+    th = ca.MX.sym("theta", nth)
+    p = ca.DM(p0) + ca.mtimes(ca.DM(D), th)
+    P = ca.repmat(p, 1, K)
+    U = ca.DM(u.T)
+    defects = X[:, 1:] - F.map(K)(X[:, :-1], U, ca.DM(np.diff(t)).T, P)
+    res, masks, rows = [], {}, {}
+    start = 0
+    for m in measurements:
+        if m.name not in y:
+            raise ValueError(f"no readings for measurement {m.name!r}")
+        yv = np.atleast_2d(np.asarray(y[m.name], dtype=float))
+        ny = m.std.size
+        if yv.shape != (K, ny):
+            raise ValueError(f"readings {m.name!r} must be ({K}, {ny}), got {yv.shape}")
+        mask = np.isfinite(yv)
+        args = [X[:, 1:], U, P][:m.h.n_in()]
+        pred = m.h.map(K)(*args)
+        w = (mask / m.std[:, None].T).T  # (ny, K): 1/std where sampled, 0 where not
+        res.append(ca.vec((pred - ca.DM(np.where(mask, yv, 0.0).T)) * ca.DM(w)))
+        masks[m.name] = mask
+        rows[m.name] = (start, ny)
+        start += ny * K
+    w_all = ca.vertcat(ca.vec(X), th)
+    r, g = ca.vertcat(*res), ca.vec(defects)
+    fn = ca.Function("fit", [w_all], [r, g, ca.jacobian(r, w_all), ca.jacobian(g, w_all)])
+    nw = w_all.shape[0]
+    w = np.concatenate([xg.ravel(), np.zeros(nth)])  # vec(X) is column-major: node by node
+    t0 = time.perf_counter()
+    status, converged, it = "max_iter", False, 0
+    for it in range(1, max_iter + 1):
+        rv, gv, jr, jg = fn(w)
+        rv, gv = np.asarray(rv).ravel(), np.asarray(gv).ravel()
+        jr, jg = _csc(jr), _csc(jg)
+        kkt = _kkt(jr, jg)
+        rhs = -np.concatenate([jr.T @ rv, gv])
+        try:
+            sol = spla.splu(kkt).solve(rhs)
+        except RuntimeError as exc:
+            status = f"singular KKT matrix ({exc}): the parameters are not identifiable " \
+                "from this log"
+            break
+        dw = sol[:nw]
+        w = w + dw
+        step = np.abs(dw[-nth:]).max()
+        log.info("identification iteration %d: cost %.6g, max defect %.3g, parameter step "
+                 "%.3g", it, 0.5 * rv @ rv, np.abs(gv).max(), step)
+        if step < tol and np.abs(gv).max() < math.sqrt(tol):
+            converged, status = True, "converged"
+            break
+    rv, gv, jr, jg = fn(w)
+    rv, gv = np.asarray(rv).ravel(), np.asarray(gv).ravel()
+    kkt = _kkt(_csc(jr), _csc(jg))
+    e = np.zeros((kkt.shape[0], nth))
+    e[nw - nth:nw] = np.eye(nth)
+    try:
+        cov = spla.splu(kkt).solve(e)[nw - nth:nw]
+        theta_std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    except RuntimeError:
+        theta_std = np.full(nth, np.inf)
+    theta = w[-nth:]
+    lead = np.abs(D).argmax(axis=0)
+    scale = D[lead, np.arange(nth)]
+    n_meas = int(sum(mk.sum() for mk in masks.values()))
+    residuals = {}
+    for m in measurements:
+        s0, ny = rows[m.name]
+        rr = rv[s0:s0 + ny * K].reshape(K, ny)
+        residuals[m.name] = np.where(masks[m.name], rr, np.nan)
+    return FitResult(
+        names=tuple(names), estimate=p0[lead] + scale * theta, std=np.abs(scale) * theta_std,
+        initial=p0[lead], p=p0 + D @ theta, x=w[:-nth].reshape(K + 1, nx),
+        residuals=residuals, residual_rms=float(np.sqrt(rv @ rv / max(n_meas, 1))),
+        max_defect=float(np.abs(gv).max()), iterations=it, converged=converged,
+        status=status, solve_time_s=time.perf_counter() - t0)
+
+
+#: Relative Levenberg damping of the states' block: directions that no reading sees (the
+#: position and heading of a rolling robot without a position fix) stay at the guess instead
+#: of making the KKT matrix singular; far below the information of any measured direction.
+DAMPING = 1e-10
+
+
+def _kkt(jr: sp.csc_matrix, jg: sp.csc_matrix) -> sp.csc_matrix:
+    h = (jr.T @ jr).tocsc()
+    h = h + sp.diags(DAMPING * (h.diagonal().max() if h.nnz else 1.0) * np.ones(h.shape[0]))
+    return sp.bmat([[h, jg.T], [jg, None]], format="csc")
+
+
+def _csc(m) -> sp.csc_matrix:
+    """A CasADi sparse DM as a SciPy CSC matrix."""
+    if sp.issparse(m):
+        return m.tocsc()
+    dm = ca.DM(m)
+    sp_ = dm.sparsity()
+    return sp.csc_matrix((np.asarray(dm.nonzeros()), np.asarray(sp_.row()),
+                          np.asarray(sp_.colind())), shape=dm.shape)
