@@ -5,28 +5,35 @@ from __future__ import annotations
 import argparse
 import logging
 import re
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 
 import numpy as np
 
 from sphererobot.cli import (
+    LIMITS,
     CliError,
     OneLineParser,
     add_common,
     choice,
     floats,
+    inputs,
+    mute,
     number,
     positive,
     positive_int,
     write_json,
 )
 
-from .cli_mpc import _path_arg, _push_arg
+from .cli_mpc import _check_run, _path_arg, _push_arg
 
 __all__ = ["add_sweep", "run_design", "run_mc"]
 
 log = logging.getLogger(__name__)
+
+#: Most cases a sweep takes from the command line (a journal line each).
+MAX_CASES = 1_000_000
 
 
 def _count(name: str):
@@ -115,26 +122,35 @@ def add_sweep(sub) -> None:
                     "error exceeds --fail-max-error (or another limit given).")
     mc.add_argument("--path", type=_path_arg, default="circle",
                     help="line, circle, figure8, or FILE.csv of x,y waypoints (default circle)")
-    mc.add_argument("--radius", type=positive("--radius"), default=0.6, help="[m]")
-    mc.add_argument("--speed", type=positive("--speed"), default=0.3, help="[m/s]")
-    mc.add_argument("--duration", type=positive("--duration"), default=5.0, help="[s]")
-    mc.add_argument("--rate", type=positive("--rate"), default=20.0, metavar="HZ")
-    mc.add_argument("--horizon", type=positive_int("--horizon"), default=20, metavar="N")
+    L = LIMITS
+    lo_hz, hi_hz = L["rate_hz"]
+    mc.add_argument("--radius", type=positive("--radius", L["path_m"]), default=0.6,
+                    help="circle radius / figure-eight half-width [m] (default 0.6)")
+    mc.add_argument("--speed", type=positive("--speed", L["speed_m_s"]), default=0.3,
+                    help="[m/s] (default 0.3)")
+    mc.add_argument("--duration", type=positive("--duration", L["duration_s"]), default=5.0,
+                    help="of each run [s] (default 5)")
+    mc.add_argument("--rate", type=number("--rate", at_least=lo_hz, at_most=hi_hz),
+                    default=20.0, metavar="HZ", help="control rate (default 20 Hz)")
+    mc.add_argument("--horizon", type=positive_int("--horizon", L["mpc_horizon"]), default=20,
+                    metavar="N", help="prediction intervals (default 20)")
     mc.add_argument("--scheme", type=choice("scheme", ("rti", "full")), default="rti")
     mc.add_argument("--mismatch", type=number("--mismatch", above=-0.5, below=1.0),
                     default=0.0, metavar="F", help="centre of the plant's parameters, e.g. 0.1")
-    mc.add_argument("--noise", type=number("--noise", at_least=0.0), default=0.0,
+    mc.add_argument("--noise", type=number("--noise", at_least=0.0, at_most=1.0), default=0.0,
                     metavar="SIGMA", help="measurement noise [m]")
     mc.add_argument("--push", type=_push_arg, metavar="T,FX,FY",
                     help="the same 0.1 s push in every run [s, N, N]")
-    mc.add_argument("--push-random", type=floats(2, "--push-random"), metavar="FMIN,FMAX",
+    mc.add_argument("--push-random", type=floats(2, "--push-random", limit=L["push_N"]),
+                    metavar="FMIN,FMAX",
                     help="a push per run: size uniform in [FMIN, FMAX] N, random direction, "
                          "time uniform in the middle 60 %% of the run (replaces --push)")
     mc.add_argument("--param-error", type=_param_error_arg, action="append", default=[],
                     metavar="NAME=KIND:SCALE",
                     help="a random plant error, e.g. shell_mass=uniform:0.1 (10 %%) or "
                          "rolling_damping=normal:0.05:abs; repeat for more")
-    mc.add_argument("--n", type=positive_int("--n"), default=16, help="cases (default 16)")
+    mc.add_argument("--n", type=positive_int("--n", MAX_CASES), default=16,
+                    help="cases (default 16)")
     mc.add_argument("--seed", type=_count("--seed"), default=0)
     mc.add_argument("--fail-max-error", type=number("--fail-max-error", above=0), default=0.15,
                     metavar="M", help="a run fails above this tracking error (default 0.15 m)")
@@ -153,7 +169,7 @@ def add_sweep(sub) -> None:
     d.add_argument("--param", type=_design_param_arg, action="append", required=True,
                    metavar="NAME=VALUES", help="e.g. moving_mass=0.2,0.25,0.3 or "
                                                "moving_mass=0.2:0.3; repeat for more")
-    d.add_argument("--samples", type=positive_int("--samples"),
+    d.add_argument("--samples", type=positive_int("--samples", MAX_CASES),
                    help="random designs from the ranges (NAME=LO:HI)")
     d.add_argument("--target", type=floats(2, "--target"), action="append", metavar="X,Y",
                    help="a target [m] (repeat; default 1,0)")
@@ -161,7 +177,7 @@ def add_sweep(sub) -> None:
                    metavar="T1,T2", help="plan durations [s] (default 4)")
     d.add_argument("--slopes", type=floats(None, "--slopes"), default=[0.0],
                    metavar="DEG1,DEG2", help="floor slopes [deg] (default flat)")
-    d.add_argument("--intervals", type=positive_int("--intervals"), default=40)
+    d.add_argument("--intervals", type=positive_int("--intervals", L["intervals"]), default=40)
     d.add_argument("--solver", type=choice("solver", ("ipopt", "sqp-hpipm", "fatrop",
                                                       "ipopt-exact")), default="ipopt")
     d.add_argument("--no-slip", action="store_true", help="plan inside the friction cone")
@@ -174,22 +190,15 @@ def add_sweep(sub) -> None:
 
 
 @contextmanager
-def _user_input() -> Iterator[None]:
-    """A ``ValueError`` of checking the user's values (or a sweep folder that holds another
-    sweep) is bad input: one line, exit code 2. Raised later, while cases run, it is a bug."""
+def _same_sweep() -> Iterator[None]:
+    """A sweep folder that holds another sweep is bad input (exit 2), found before any case
+    runs; any other ``ValueError`` while the cases run is a bug."""
     from .sweep import SweepMismatch
 
     try:
         yield
     except SweepMismatch as exc:
         raise CliError(str(exc).replace("resume=False", "--no-resume")) from exc
-
-
-def _checked(build):
-    try:
-        return build()
-    except ValueError as exc:
-        raise CliError(str(exc)) from exc
 
 
 def _no_kind(args) -> int:
@@ -212,18 +221,21 @@ def run_mc(args) -> int:
     from .rolling.sweep_plots import error_histograms
     from .rolling.sweeps import FailCriterion, McScenario, mc_cases, monte_carlo
 
-    scenario = _checked(lambda: McScenario(
-        preset=args.preset, path=args.path, radius=args.radius, speed=args.speed,
-        duration=args.duration, rate=args.rate, horizon=args.horizon, scheme=args.scheme,
-        mismatch=args.mismatch, noise=args.noise,
-        push=tuple(args.push) if args.push else None,
-        push_force=tuple(args.push_random) if args.push_random else None))
-    fail = FailCriterion(max_error_m=args.fail_max_error, rms_error_m=args.fail_rms_error,
-                         max_impacts=args.fail_impacts)
-    errors = tuple(args.param_error)
-    _checked(lambda: mc_cases(scenario, args.n, seed=args.seed, param_errors=errors))
-    _checked(scenario.reference)  # a CSV path that cannot be read fails here, not per case
-    with _user_input():
+    with inputs():
+        _check_run(args)
+        scenario = McScenario(
+            preset=args.preset, path=args.path, radius=args.radius, speed=args.speed,
+            duration=args.duration, rate=args.rate, horizon=args.horizon, scheme=args.scheme,
+            mismatch=args.mismatch, noise=args.noise,
+            push=tuple(args.push) if args.push else None,
+            push_force=tuple(args.push_random) if args.push_random else None)
+        fail = FailCriterion(max_error_m=args.fail_max_error, rms_error_m=args.fail_rms_error,
+                             max_impacts=args.fail_impacts)
+        errors = tuple(args.param_error)
+        mc_cases(scenario, args.n, seed=args.seed, param_errors=errors)
+        scenario.reference()  # a CSV path that cannot be read fails here, not in every case
+    mute("ocp.mpc", "ocp.closed_loop")  # failed steps are in the table
+    with _same_sweep():
         result = monte_carlo(scenario, args.n, seed=args.seed, param_errors=errors, fail=fail,
                              trajectories=args.trajectories, **_sweep_kwargs(args))
     t = result.table
@@ -245,7 +257,7 @@ def run_mc(args) -> int:
                  f"{np.percentile(worst, 95):.1f} mm")
     print(text)
     print(f"wrote {args.out}")
-    return 0
+    return _finish(args, result)
 
 
 def run_design(args) -> int:
@@ -263,8 +275,10 @@ def run_design(args) -> int:
     space = {"grid": grid or None, "ranges": ranges or None, "samples": args.samples,
              "targets": args.target or [(1.0, 0.0)], "horizons": args.horizons,
              "slopes": args.slopes, "seed": args.seed}
-    _checked(lambda: design_cases(**space))
-    with _user_input():
+    with inputs():
+        design_cases(**space)
+    mute("ocp.solvers", "ocp.rolling.planning")  # failed plans are rows of the table
+    with _same_sweep():
         result = design_sweep(
             preset=args.preset, **space, intervals=args.intervals, solver=args.solver,
             no_slip=args.no_slip, replay=not args.no_replay, trajectories=args.trajectories,
@@ -284,7 +298,17 @@ def run_design(args) -> int:
           f"{result.elapsed_s:.1f} s {_where(result)}: "
           + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in sorted(counts.items())))
     print(f"wrote {args.out}")
-    return 0
+    return _finish(args, result)
+
+
+def _finish(args, result) -> int:
+    """0, or the signal's exit code for a sweep stopped early (its cases so far written)."""
+    if not result.stopped_early:
+        return 0
+    print("stopped early: the files hold the cases so far; the same command resumes",
+          file=sys.stderr)
+    guard = getattr(args, "guard", None)
+    return guard.exit_code() if guard is not None and guard.stop_requested() else 130
 
 
 def _varied(table, columns: list[str]) -> list[str]:

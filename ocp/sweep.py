@@ -34,6 +34,8 @@ from typing import Any
 
 import numpy as np
 
+from . import interrupt
+
 __all__ = ["STATUSES", "CaseTimeout", "SweepMismatch", "SweepProgress", "SweepResult",
            "case_rng", "case_seed", "load_sweep", "recipe", "run_sweep", "worker_cache"]
 
@@ -258,6 +260,9 @@ class SweepResult:
         Wall time of this run [s].
     ran, resumed : int
         Cases run now, and cases taken from the journal.
+    stopped_early : bool
+        Interrupted (Ctrl-C): the table holds the cases finished so far; running the same
+        sweep again does the rest.
     workers : int
         Worker threads used (1 in serial mode).
     timing_columns : tuple of str
@@ -270,6 +275,7 @@ class SweepResult:
     elapsed_s: float = 0.0
     ran: int = 0
     resumed: int = 0
+    stopped_early: bool = False
     workers: int = 1
     timing_columns: tuple[str, ...] = RUNNER_TIMING
 
@@ -286,7 +292,8 @@ class SweepResult:
     def to_json(self) -> dict:
         """Counts, times and where the files are."""
         return {"cases": int(len(self.table)), **self.counts(), "ran": self.ran,
-                "resumed": self.resumed, "workers": self.workers, "elapsed_s": self.elapsed_s,
+                "resumed": self.resumed, "stopped_early": self.stopped_early,
+                "workers": self.workers, "elapsed_s": self.elapsed_s,
                 "out": str(self.out) if self.out else None}
 
 
@@ -507,16 +514,23 @@ def run_sweep(fn: Callable[[dict], dict], cases: Sequence[dict], *,
         if bar is not None:
             bar.update(_status(rec, criterion)[0])
 
-    n_workers = 1
+    n_workers, stopped = (1 if serial else workers), False
     try:
         if not todo:
             pass
         elif serial:
             for case in todo:
+                if interrupt.stop_requested() is not None:
+                    raise KeyboardInterrupt(interrupt.reason())
                 finished(_execute(fn, case, time_limit_s))
         else:
             n_workers = _run_distributed(fn, todo, finished, scheduler=scheduler,
                                          workers=workers, time_limit_s=time_limit_s)
+    except KeyboardInterrupt:
+        # Like a closed loop: an interrupted sweep returns (and writes) what it has.
+        log.warning("sweep interrupted after %d of %d cases; running it again resumes",
+                    len(records), len(cases))
+        stopped = True
     finally:
         if bar is not None:
             bar.close()
@@ -544,7 +558,8 @@ def run_sweep(fn: Callable[[dict], dict], cases: Sequence[dict], *,
             _write_atomic(store.out / "trajectories.nc", lambda p: dataset.to_netcdf(p))
     result = SweepResult(table=table, trajectories=dataset, out=store.out if store else None,
                          elapsed_s=time.perf_counter() - start, ran=len(records) - resumed,
-                         resumed=resumed, workers=n_workers, timing_columns=timing)
+                         resumed=resumed, stopped_early=stopped, workers=n_workers,
+                         timing_columns=timing)
     log.info("sweep: %s", result.to_json())
     return result
 

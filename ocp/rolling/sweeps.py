@@ -29,6 +29,7 @@ import numpy as np
 
 from sphererobot import RobotParams, SphereRobot
 
+from .. import interrupt
 from ..sweep import SweepResult, case_rng, case_seed, run_sweep, worker_cache
 from .references import PathReference
 
@@ -319,6 +320,7 @@ class McCase:
         reference = worker_cache(("reference", s), s.reference)
         result = track(self.tracker(), reference, duration=s.duration, plant_params=plant,
                        noise=s.noise, push=push, seed=case["noise_seed"], progress=False)
+        _raise_if_stopped()
         m = result.metrics()
         row = {"rms_error_m": m["rms_tracking_error_m"], "max_error_m": m["max_tracking_error_m"],
                "final_error_m": float(result.tracking_error[-1]),
@@ -329,6 +331,13 @@ class McCase:
             row.update(t=result.t, position=result.position, reference=result.reference,
                        tau=result.tau)
         return row
+
+
+def _raise_if_stopped() -> None:
+    # Under a signal guard a Ctrl-C ends a closed loop or a solve early instead of raising; a
+    # case cut short is not a result, so it is not recorded, and the sweep stops.
+    if interrupt.stop_requested() is not None:
+        raise KeyboardInterrupt(interrupt.reason())
 
 
 def monte_carlo(scenario: McScenario, n: int, *, seed: int = 0,
@@ -486,6 +495,7 @@ class DesignCase:
 
             kwargs["floor"] = Floor(slope_deg=case["slope_deg"])
         plan = planner.solve(x0, **kwargs)
+        _raise_if_stopped()
         r = plan.result
         outcome = plan_outcome(plan)
         row = {"outcome": outcome, "solver_status": str(r.status),

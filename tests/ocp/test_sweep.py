@@ -90,8 +90,8 @@ def test_run_sweep__resume_skips_done_cases_and_gives_the_same_table(tmp_path):
         return plan_case(case)
 
     counted.timing_columns = plan_case.timing_columns
-    with pytest.raises(KeyboardInterrupt):
-        run_sweep(counted, _cases(6), serial=True, out=tmp_path)
+    stopped = run_sweep(counted, _cases(6), serial=True, out=tmp_path)
+    assert stopped.stopped_early and list(stopped.table["case_id"]) == [0, 1, 2, 3]
     assert len((tmp_path / "journal.jsonl").read_text().splitlines()) == 4
     with open(tmp_path / "journal.jsonl", "a") as fh:
         fh.write('{"case": {"case_id": 4, "se')  # a line cut short by a crash
