@@ -14,8 +14,10 @@ d1_dot..d4_dot]``): ``qpos = [x, y, z, qw, qx, qy, qz, d1..d4]`` with ``qpos[3:7
 world <- body quaternion and ``z`` the centre's height (``R`` less the contact's penetration,
 where our model puts the centre at height 0); ``qvel = [v (world), w (body), d_dot]``. The
 centre's velocity ``v`` has no slot in our state: it is set from rolling whenever a state is
-loaded, and is lost under slip (reported apart). The soft stops let ``d`` pass a rail end by
-up to about 1e-4 m under a hard push, so a measured ``d`` may sit just outside the range.
+loaded, and is lost under slip (reported apart). The soft stops let ``d`` pass a rail end
+briefly (1.6e-4 m in a 2 m/s impact, 1e-9 m at rest on the stop), so a measured ``d`` may sit
+just outside the range. A stop's impulse reaches the shell, as in
+:class:`sphererobot.plant.Plant`; unlike there, an impulse upwards makes the shell hop.
 
 Details that are not one-to-one:
 
@@ -33,6 +35,7 @@ Details that are not one-to-one:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
@@ -261,7 +264,7 @@ class MujocoPlant:
             if unknown:
                 raise ValueError(f"unknown option(s) {', '.join(unknown)}; allowed: "
                                  f"{', '.join(MujocoOptions.__dataclass_fields__)}")
-            base = MujocoOptions(**{**base.__dict__, **overrides})
+            base = dataclasses.replace(base, **overrides)
         self.params, self.options = params, base
         self.xml = mjcf(params, base)
         self._mj = mj
@@ -286,6 +289,7 @@ class MujocoPlant:
         w_world = rot @ x[10:13]
         d = self.data
         d.qpos[:] = np.concatenate([x[4:6], [self._height], q, x[6:10]])
+        # Rolling about the contact, whose depth sets the radius (1e-8 below R, not our R).
         d.qvel[:] = np.concatenate([self._height * np.array([w_world[1], -w_world[0], 0.0]),
                                     x[10:13], x[13:17]])
         d.qacc_warmstart[:] = 0.0
@@ -342,6 +346,12 @@ class MujocoPlant:
     def _at_stop(self) -> np.ndarray:
         d = self.data.qpos[7:11]
         return (d > self.params.rail_max) | (d < self.params.rail_min)
+
+    def figures(self) -> dict:
+        """The end-stop and slip figures since :meth:`reset` (JSON-ready)."""
+        return {"end_stop_impacts": int(self.impacts), "slip_time_s": float(self.slip_time),
+                "max_slip_speed_m_s": float(self.max_slip_speed),
+                "slip_tolerance_m_s": float(self.options.slip_tolerance)}
 
     # -- the Plant interface -----------------------------------------------------------------
     def reset(self) -> None:
