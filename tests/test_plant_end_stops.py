@@ -79,6 +79,18 @@ def test_impact__keeps_angular_momentum_about_the_contact_point(robot, plant, mo
         assert np.max(np.abs(after[10:13] - x[10:13])) > 1e-3
 
 
+def test_impact__is_the_same_in_the_euler_and_quaternion_forms(robot, plant) -> None:
+    # The Euler form's speeds are the angle rates: another mass matrix, the same physics.
+    euler = SphereRobot(robot.params, "euler")
+    q = [0.3, 1.2, -0.4, 0.1, 0.2, 1.0, 0.3, 0.5, 0.6]  # mass 1 on rail_max
+    rates = [0.2, -0.5, 0.7, 1.5, -0.2, 0.3, 0.1]
+    after_euler = Plant(euler).impact(euler.state_from_euler(q, rates), [1, 0, 0, 0])
+    after = plant.impact(robot.state_from_euler(q, rates), [1, 0, 0, 0])
+    np.testing.assert_allclose(robot.state_from_euler(after_euler[:9], after_euler[9:]), after,
+                               atol=1e-13)
+    assert abs(after[11] - robot.state_from_euler(q, rates)[11]) > 1e-3  # w did change
+
+
 def test_impact__never_increases_kinetic_energy_and_stops_the_rails(robot, plant) -> None:
     rng = np.random.default_rng(5)
     p = robot.params
