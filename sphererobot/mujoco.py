@@ -371,6 +371,9 @@ class MujocoPlant:
         x = np.asarray(x, dtype=float).ravel()
         if self._last is None or x.shape != self._last.shape or \
                 np.max(np.abs(x - self._last)) > 1e-12:
+            if self._last is not None:
+                log.debug("step from a state other than the last one returned: loaded afresh, "
+                          "the centre's velocity from rolling")
             self.load(x)
         tau = np.asarray(tau, dtype=float).ravel()
         force = np.asarray(force, dtype=float).ravel()
