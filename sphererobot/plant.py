@@ -13,7 +13,13 @@ at the contact and rolling is kept), and the kinetic energy lost is
 ``1/2 (E^T nu-)^T (E^T M^-1 E)^-1 (E^T nu-) >= 0``. ``M`` is the Hessian of the kinetic energy
 in ``nu`` (the potential does not depend on the velocities). While a mass rests on its stop,
 the stop's reaction holds it (``d_ddot_i = 0``), and it leaves the stop as soon as the commanded
-cable force would pull it away from the stop. ``end_stop="rail"`` is the older model that
+cable force would pull it away from the stop. The masses are coupled through the shell, so
+which of those at their ends stay held (by impulses, then by forces) is a small
+complementarity problem, solved over the subsets; impacts slower than ``REST_SPEED`` are
+resting contact, which ends the Zeno sequences of coupled masses knocking each other off. An
+impact whose impulse points up (a fast mass at an upper stop) would lift the shell off the
+floor, which this model cannot do: it is counted in ``lift_offs`` and logged.
+``end_stop="rail"`` is the older model that
 only zeroes the rail speed (the impulse on the shell neglected), kept for comparison: it makes
 every push that reaches a stop look worse than it is.
 """
