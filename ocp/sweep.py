@@ -16,39 +16,41 @@ builds per process with :func:`worker_cache` (keyed by the recipe): every worker
 
 from __future__ import annotations
 
-import ctypes
 import dataclasses
 import json
 import logging
 import math
-import os
-import socket
 import sys
 import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Collection, Hashable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from . import interrupt
+from .sweep_run import (
+    BLAS_ENV,
+    RUNNER_COLUMNS,
+    SCALARS,
+    STATUSES,
+    CaseTimeout,
+    SweepProgress,
+    execute,
+    run_distributed,
+)
+from .sweep_store import Journal, trajectory_dataset, write_atomic
 
-__all__ = ["STATUSES", "CaseTimeout", "SweepMismatch", "SweepProgress", "SweepResult",
-           "case_rng", "case_seed", "load_sweep", "recipe", "run_sweep", "worker_cache"]
+__all__ = ["BLAS_ENV", "RUNNER_COLUMNS", "STATUSES", "CaseTimeout", "SweepMismatch",
+           "SweepProgress", "SweepResult", "case_rng", "case_seed", "clear_worker_cache",
+           "load_sweep", "recipe", "run_sweep", "worker_cache"]
 
 log = logging.getLogger(__name__)
 
-#: A case's status: ran and passed the criterion, ran and failed it, raised, ran too long.
-STATUSES = ("ok", "failed", "error", "timeout")
-#: Columns the runner adds; ``elapsed_s`` and ``worker`` differ from run to run.
-RUNNER_COLUMNS = ("case_id", "status", "reason", "elapsed_s", "worker")
 RUNNER_TIMING = ("elapsed_s", "worker")
-BLAS_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-
-_Scalar = (str, int, float, bool, type(None))
 
 
 # -- seeds and the per-process cache --------------------------------------------------------
@@ -92,11 +94,13 @@ def worker_cache(key: Hashable, build: Callable[[], Any]) -> Any:
     return value
 
 
-# -- running one case -----------------------------------------------------------------------
-class CaseTimeout(Exception):
-    """Raised inside a case that exceeds its time limit."""
+def clear_worker_cache() -> None:
+    """Forget what :func:`worker_cache` built in this process (the next case rebuilds)."""
+    with _CACHE_LOCK:
+        _CACHE.clear()
 
 
+# -- the recorded sweep ---------------------------------------------------------------
 class SweepMismatch(ValueError):
     """The sweep folder holds another sweep (other case function or other case inputs)."""
 
@@ -108,137 +112,6 @@ def recipe(fn) -> str:
         return repr(fn)
     name = getattr(fn, "__qualname__", type(fn).__qualname__)
     return f"{getattr(fn, '__module__', '')}.{name}"
-
-
-def _raise_in(thread_id: int, exc) -> None:
-    # An asynchronous exception reaches the thread at its next Python bytecode, so a case is
-    # stopped between solver calls, never inside one (a single C call runs to its end).
-    ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(thread_id),
-                                               ctypes.py_object(exc) if exc else None)
-
-
-def _split_row(row: dict) -> tuple[dict, dict]:
-    if not isinstance(row, dict):
-        raise TypeError(f"the case function returned {type(row).__name__}, not a dict")
-    scalars, arrays = {}, {}
-    for k, v in row.items():
-        if k in RUNNER_COLUMNS:
-            raise ValueError(f"row key {k!r} is the runner's; rename it")
-        if isinstance(v, np.ndarray) and v.ndim > 0:
-            if v.dtype.kind not in "biuf":
-                raise TypeError(f"row array {k!r} has dtype {v.dtype}; arrays are numeric")
-            arrays[k] = v.astype(float)
-        elif isinstance(v, np.generic):
-            scalars[k] = v.item()
-        elif isinstance(v, _Scalar):
-            scalars[k] = v
-        else:
-            raise TypeError(f"row value {k!r} is a {type(v).__name__}; a row holds scalars "
-                            "and numpy arrays")
-    return scalars, arrays
-
-
-def _one_line(exc: BaseException) -> str:
-    text = f"{type(exc).__name__}: {exc}".splitlines()
-    return (text[0] if text else type(exc).__name__)[:500]
-
-
-def _execute(fn: Callable[[dict], dict], case: dict, time_limit_s: float | None) -> dict:
-    """Run one case; return ``{"case": ..., "row": ..., "arrays": ..., "status": ...}``."""
-    start = time.perf_counter()
-    tid = threading.get_ident()
-    lock, state = threading.Lock(), {"done": False, "fired": False}
-
-    def fire():
-        with lock:
-            if not state["done"]:
-                state["fired"] = True
-                _raise_in(tid, CaseTimeout)
-
-    timer = None
-    if time_limit_s is not None:
-        timer = threading.Timer(time_limit_s, fire)
-        timer.daemon = True
-        timer.start()
-    status, reason, row, arrays = "ran", "", {}, {}
-    try:
-        try:
-            row, arrays = _split_row(fn(dict(case)))
-        finally:
-            with lock:
-                state["done"] = True
-            if timer is not None:
-                timer.cancel()
-    except CaseTimeout:
-        status, reason = "timeout", f"exceeded the time limit of {time_limit_s:g} s"
-    except Exception as exc:  # a case's failure is data: record it and go on
-        log.info("case %s raised", case.get("case_id"), exc_info=True)
-        status, reason, row, arrays = "error", _one_line(exc), {}, {}
-    if state["fired"] and status == "ran":
-        _raise_in(tid, None)  # the limit fired as the case returned: drop the pending raise
-        status, reason = "timeout", f"exceeded the time limit of {time_limit_s:g} s"
-    return {"case": case, "row": row, "arrays": arrays, "status": status, "reason": reason,
-            "elapsed_s": time.perf_counter() - start,
-            "worker": f"{socket.gethostname()}:{os.getpid()}"}
-
-
-# -- progress -------------------------------------------------------------------------------
-class SweepProgress:
-    """Cases done, failures and time left: a bar on a terminal, else a line every few seconds.
-
-    Parameters
-    ----------
-    total : int
-        Cases in the sweep.
-    done : int
-        Cases already recorded (resumed).
-    stream : file, optional
-        Where to write (default ``sys.stderr``).
-    interval_s : float
-        Seconds between lines when ``stream`` is not a terminal.
-    """
-
-    def __init__(self, total: int, done: int = 0, stream=None, interval_s: float = 5.0):
-        self.total, self.done, self.before = total, done, done
-        self.counts = dict.fromkeys(STATUSES, 0)
-        self.stream = stream or sys.stderr
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.interval_s = interval_s
-        self._start = time.monotonic()
-        self._last = -math.inf
-
-    def update(self, status: str) -> None:
-        self.done += 1
-        self.counts[status] = self.counts.get(status, 0) + 1
-        now = time.monotonic()
-        wait = 0.1 if self.tty else self.interval_s
-        if now - self._last >= wait or self.done == self.total:
-            self._last = now
-            self._write(now)
-
-    def _write(self, now: float) -> None:
-        ran = self.done - self.before
-        left = (self.total - self.done) * (now - self._start) / ran if ran else math.nan
-        c = self.counts
-        text = (f"{self.done}/{self.total} cases, {c['failed']} failed, {c['error']} errors, "
-                f"{c['timeout']} timeouts, {_duration(left)} left")
-        if self.tty:
-            frac = self.done / max(self.total, 1)
-            self.stream.write(f"\rsweep [{'#' * int(30 * frac):<30}] {text}  ")
-        else:
-            self.stream.write(f"sweep: {text}\n")
-        self.stream.flush()
-
-    def close(self) -> None:
-        if self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
-
-
-def _duration(s: float) -> str:
-    if not math.isfinite(s):
-        return "? s"
-    return f"{s:.0f} s" if s < 120 else f"{s / 60:.1f} min"
 
 
 # -- the result -----------------------------------------------------------------------------
@@ -297,83 +170,6 @@ class SweepResult:
                 "out": str(self.out) if self.out else None}
 
 
-# -- the store ------------------------------------------------------------------------------
-def _safe_name(case_id) -> str:
-    text = str(case_id)
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in text)
-
-
-@dataclass(eq=False)
-class _Store:
-    """The journal (one JSON line per finished case) and the trajectory files of a sweep."""
-
-    out: Path
-    records: dict = field(default_factory=dict)
-
-    @property
-    def journal(self) -> Path:
-        return self.out / "journal.jsonl"
-
-    @property
-    def traj_dir(self) -> Path:
-        return self.out / "trajectories"
-
-    def load(self) -> None:
-        if not self.journal.exists():
-            return
-        data = self.journal.read_bytes()
-        end = data.rfind(b"\n") + 1
-        if end < len(data):
-            # A run killed while writing leaves a partial last line: cut it off (so the next
-            # record starts on a line of its own), and that case runs again.
-            log.warning("%s ends in an incomplete line; its case runs again", self.journal)
-            with open(self.journal, "r+b") as fh:
-                fh.truncate(end)
-        for n, line in enumerate(data[:end].decode().splitlines()):
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:
-                log.warning("%s line %d is not a record; skipped", self.journal, n + 1)
-                continue
-            self.records[rec["case"]["case_id"]] = rec
-
-    def clear(self) -> None:
-        self.journal.unlink(missing_ok=True)
-        if self.traj_dir.exists():
-            for f in self.traj_dir.glob("*.npz"):
-                f.unlink()
-        self.records.clear()
-
-    def add(self, rec: dict) -> None:
-        self.out.mkdir(parents=True, exist_ok=True)
-        arrays = rec.pop("arrays", {})
-        if arrays:
-            self.traj_dir.mkdir(exist_ok=True)
-            path = self.traj_dir / f"{_safe_name(rec['case']['case_id'])}.npz"
-            tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **arrays)
-            os.replace(tmp, path)  # a reader sees the whole file or none
-        rec["has_arrays"] = bool(arrays)
-        with open(self.journal, "a") as fh:
-            fh.write(json.dumps(rec, default=_json_default) + "\n")
-            fh.flush()
-        self.records[rec["case"]["case_id"]] = rec
-
-    def arrays(self, case_id) -> dict:
-        path = self.traj_dir / f"{_safe_name(case_id)}.npz"
-        if not path.exists():
-            return {}
-        with np.load(path) as data:
-            return {k: data[k] for k in data.files}
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(f"cannot write {type(o).__name__} to the journal")
-
-
 def _check_cases(cases: Sequence[dict]) -> list[dict]:
     cases = list(cases)
     seen = set()
@@ -387,7 +183,7 @@ def _check_cases(cases: Sequence[dict]) -> list[dict]:
             raise ValueError(f"case_id {cid!r} is not unique")
         seen.add(cid)
         for k, v in case.items():
-            if not isinstance(v, _Scalar):
+            if not isinstance(v, SCALARS):
                 raise ValueError(f"case {cid!r}: input {k!r} is a {type(v).__name__}; case "
                                  "inputs are flat scalars (str, int, float, bool, None)")
     return cases
@@ -473,7 +269,7 @@ def run_sweep(fn: Callable[[dict], dict], cases: Sequence[dict], *,
     if bad:
         raise ValueError(f"retry={sorted(bad)!r} is not allowed; choose from error, timeout")
     start = time.perf_counter()
-    store = _Store(Path(out)) if out is not None else None
+    store = Journal(Path(out)) if out is not None else None
     records: dict = {}
     timing = tuple(RUNNER_TIMING) + tuple(getattr(fn, "timing_columns", ()))
     if store is not None:
@@ -522,9 +318,9 @@ def run_sweep(fn: Callable[[dict], dict], cases: Sequence[dict], *,
             for case in todo:
                 if interrupt.stop_requested() is not None:
                     raise KeyboardInterrupt(interrupt.reason())
-                finished(_execute(fn, case, time_limit_s))
+                finished(execute(fn, case, time_limit_s))
         else:
-            n_workers = _run_distributed(fn, todo, finished, scheduler=scheduler,
+            n_workers = run_distributed(fn, todo, finished, scheduler=scheduler,
                                          workers=workers, time_limit_s=time_limit_s)
     except KeyboardInterrupt:
         # Like a closed loop: an interrupted sweep returns (and writes) what it has.
@@ -549,124 +345,19 @@ def run_sweep(fn: Callable[[dict], dict], cases: Sequence[dict], *,
             if a:
                 arrays[case["case_id"]] = a
     table = pd.DataFrame(rows)
-    dataset = _dataset(arrays, [r["case_id"] for r in rows], getattr(fn, "array_dims", {})) \
+    dataset = trajectory_dataset(arrays, [r["case_id"] for r in rows], getattr(fn, "array_dims", {})) \
         if arrays else None
     if store is not None:
         store.out.mkdir(parents=True, exist_ok=True)
-        _write_atomic(store.out / "results.parquet", lambda p: table.to_parquet(p, index=False))
+        write_atomic(store.out / "results.parquet", lambda p: table.to_parquet(p, index=False))
         if dataset is not None:
-            _write_atomic(store.out / "trajectories.nc", lambda p: dataset.to_netcdf(p))
+            write_atomic(store.out / "trajectories.nc", lambda p: dataset.to_netcdf(p))
     result = SweepResult(table=table, trajectories=dataset, out=store.out if store else None,
                          elapsed_s=time.perf_counter() - start, ran=len(records) - resumed,
                          resumed=resumed, stopped_early=stopped, workers=n_workers,
                          timing_columns=timing)
     log.info("sweep: %s", result.to_json())
     return result
-
-
-def _write_atomic(path: Path, write: Callable[[Path], None]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    write(tmp)
-    os.replace(tmp, path)
-
-
-def _dataset(arrays: dict, order: list, dims: dict):
-    """The cases' arrays stacked along ``case``, NaN-padded to the longest of each dimension."""
-    import xarray as xr
-
-    ids = [cid for cid in order if cid in arrays]
-    names = sorted({k for a in arrays.values() for k in a})
-    dim_names, sizes = {}, {}
-    for name in names:
-        ndim = max(arrays[c][name].ndim for c in ids if name in arrays[c])
-        d = tuple(dims.get(name, ())) or tuple(f"{name}_dim{i}" for i in range(ndim))
-        if len(d) != ndim:
-            raise ValueError(f"array_dims[{name!r}]={d!r} does not match its {ndim} dimensions")
-        dim_names[name] = d
-        for c in ids:
-            if name in arrays[c]:
-                for dn, n in zip(d, arrays[c][name].shape):
-                    sizes[dn] = max(sizes.get(dn, 0), n)
-    data = {}
-    for name in names:
-        d = dim_names[name]
-        block = np.full((len(ids), *[sizes[dn] for dn in d]), np.nan)
-        for j, c in enumerate(ids):
-            if name in arrays[c]:
-                a = arrays[c][name]
-                block[(j, *[slice(0, n) for n in a.shape])] = a
-        data[name] = (("case", *d), block)
-    return xr.Dataset(data, coords={"case": [str(c) for c in ids]})
-
-
-def _run_distributed(fn, todo: list[dict], finished, *, scheduler, workers: int,
-                     time_limit_s: float | None) -> int:
-    """Run ``todo`` on a Dask cluster; returns the worker threads used."""
-    from distributed import Client, LocalCluster
-
-    cluster = None
-    if scheduler is None:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               env=dict(BLAS_ENV), dashboard_address=None,
-                               silence_logs=logging.ERROR)
-        client = Client(cluster)
-    elif isinstance(scheduler, str):
-        client = Client(scheduler)
-    else:
-        client = scheduler
-    try:
-        return _map(client, fn, todo, finished, time_limit_s)
-    finally:
-        if client is not scheduler:
-            client.close()
-        if cluster is not None:
-            cluster.close()
-
-
-def _map(client, fn, todo: list[dict], finished, time_limit_s: float | None) -> int:
-    from distributed import wait
-
-    slots = max(1, sum(client.nthreads().values()))
-    grace = None if time_limit_s is None else time_limit_s + max(5.0, 0.5 * time_limit_s)
-    queue = iter(todo)
-    inflight: dict = {}
-
-    # As many cases in flight as worker threads, so a case starts when it is submitted and
-    # its deadline can be counted from then.
-    def submit() -> None:
-        case = next(queue, None)
-        if case is not None:
-            fut = client.submit(_execute, fn, case, time_limit_s, pure=False, retries=0)
-            inflight[fut] = (case, time.monotonic())
-
-    for _ in range(slots):
-        submit()
-    while inflight:
-        try:
-            done, _ = wait(list(inflight), timeout=1.0, return_when="FIRST_COMPLETED")
-        except TimeoutError:
-            done = set()
-        for fut in done:
-            case, _t = inflight.pop(fut)
-            try:
-                rec = fut.result()
-            except Exception as exc:  # the worker died or the task failed outside the case
-                rec = {"case": case, "row": {}, "arrays": {}, "status": "error",
-                       "reason": _one_line(exc), "elapsed_s": math.nan, "worker": ""}
-            finished(rec)
-            submit()
-        if grace is not None:
-            now = time.monotonic()
-            for fut, (case, t0) in list(inflight.items()):
-                if now - t0 > grace:
-                    del inflight[fut]
-                    fut.cancel()
-                    finished({"case": case, "row": {}, "arrays": {}, "status": "timeout",
-                              "reason": f"no answer {grace:g} s after it started (limit "
-                                        f"{time_limit_s:g} s)",
-                              "elapsed_s": now - t0, "worker": ""})
-                    submit()
-    return slots
 
 
 def load_sweep(out: str | Path):

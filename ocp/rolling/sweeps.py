@@ -7,7 +7,7 @@ Both map cases to rows with the generic runner (:func:`ocp.sweep.run_sweep`):
   optional push at a random time, direction and size. A run *fails* by a criterion the user
   sets (:class:`FailCriterion`): by default when the centre strays more than 0.15 m from the
   reference at any period, or the plant state stops being finite.
-- :func:`design_sweep`: plans over a grid or a random sample of design parameters and tasks
+- :func:`design_sweep` (in :mod:`ocp.rolling.sweep_design`): plans over a grid or a random sample of design parameters and tasks
   (targets, horizons). Each case says whether the plan is feasible, infeasible (the robot's
   limits explain the failure or the solver proved it) or not converged, with the objective,
   the solve time, the miss of the cvodes replay, the peak torque and the friction used.
@@ -18,8 +18,6 @@ changes only the plant, the noise and the push, or the design's parameters.
 
 from __future__ import annotations
 
-import inspect
-import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -309,6 +307,10 @@ class McCase:
             SphereRobot(RobotParams.preset(s.preset), "quaternion"),
             TrackingSpec(intervals=s.horizon, dt=1.0 / s.rate, scheme=s.scheme)))
 
+    def prepare(self) -> None:
+        """Build this process's tracker now (``client.run(fn.prepare)`` on every worker)."""
+        self.tracker()
+
     def __call__(self, case: dict) -> dict:
         from .tracking import track
 
@@ -357,211 +359,14 @@ def monte_carlo(scenario: McScenario, n: int, *, seed: int = 0,
                      criterion=fail or FailCriterion(), trajectories=trajectories, **sweep)
 
 
-# -- designs against tasks ------------------------------------------------------------------
-def design_cases(*, grid: dict | None = None, ranges: dict | None = None,
-                 samples: int | None = None, targets=((1.0, 0.0),), horizons=(4.0,),
-                 slopes=(0.0,), seed: int = 0) -> list[dict]:
-    """Designs crossed with tasks, one case each.
-
-    Parameters
-    ----------
-    grid : dict of name -> values, optional
-        Every combination of the values of these :data:`PARAM_FIELDS`.
-    ranges : dict of name -> (lo, hi), optional
-        With ``samples``: that many designs drawn uniformly in these ranges (case index
-        ``j`` of the designs from :func:`ocp.sweep.case_rng` ``(seed, j)``).
-    targets : sequence of (x, y)
-        Where each plan ends [m], from rest at the origin.
-    horizons : sequence of float
-        Plan durations [s].
-    slopes : sequence of float
-        Floor slopes [deg] (0: flat).
-
-    Returns
-    -------
-    list of dict
-        ``case_id`` ``"d<design>-t<task>"``, ``p_<name>`` per design parameter,
-        ``target_x``, ``target_y`` [m], ``horizon_s`` [s], ``slope_deg``.
-    """
-    if (grid is None) == (ranges is None):
-        raise ValueError("give either a grid of values or ranges with samples")
-    if ranges is not None:
-        if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-            raise ValueError(f"samples={samples!r} must be an integer >= 1 with ranges")
-        for name, (lo, hi) in ranges.items():
-            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
-                raise ValueError(f"range of {name}: ({lo}, {hi}) needs finite lo <= hi")
-        designs = []
-        for j in range(samples):
-            rng = case_rng(seed, j)
-            designs.append({k: float(rng.uniform(lo, hi)) for k, (lo, hi) in ranges.items()})
-    else:
-        names = list(grid)
-        designs = [dict(zip(names, map(float, combo)))
-                   for combo in itertools.product(*(grid[k] for k in names))]
-    for d in designs[:1]:
-        bad = sorted(set(d) - set(PARAM_FIELDS))
-        if bad:
-            raise ValueError(f"unknown parameter(s) {', '.join(bad)}; allowed: "
-                             f"{', '.join(PARAM_FIELDS)}")
-    tasks = list(itertools.product([tuple(map(float, t)) for t in targets],
-                                   map(float, horizons), map(float, slopes)))
-    if not tasks:
-        raise ValueError("no task: give at least one target, horizon and slope")
-    return [{"case_id": f"d{j}-t{k}", **{f"p_{n}": v for n, v in d.items()},
-             "target_x": tx, "target_y": ty, "horizon_s": h, "slope_deg": s}
-            for j, d in enumerate(designs) for k, ((tx, ty), h, s) in enumerate(tasks)]
+_DESIGN = ("DesignCase", "design_cases", "design_sweep", "plan_outcome")
 
 
-def plan_outcome(plan) -> str:
-    """``feasible``, ``infeasible`` or ``not_converged`` for a :class:`Plan`."""
-    outcome = getattr(plan, "outcome", None)
-    if outcome is None:  # a Plan without ``outcome``: its message says when it is infeasible
-        outcome = "solved" if plan.success else (
-            "infeasible" if plan.message.startswith("infeasible") else "not_converged")
-    return "feasible" if outcome == "solved" else outcome
+def __getattr__(name: str):
+    # The design sweep lives in its own module, which imports this one; its names are
+    # looked up here on first use, so either module can be imported first.
+    if name in _DESIGN:
+        from . import sweep_design
 
-
-def _plan_failed(row: dict) -> str | None:
-    return None if row.get("outcome") == "feasible" else str(row.get("outcome"))
-
-
-def _solve_takes_params() -> bool:
-    from .planning import Planner
-
-    return "params" in inspect.signature(Planner.solve).parameters
-
-
-@dataclass(frozen=True, kw_only=True)
-class DesignCase:
-    """The case function of a design sweep: one plan (and its replay) per case.
-
-    Every target is planned with one planner per structure (horizon, grid, solver): the floor
-    is the same everywhere, so a roll from rest at ``-target`` to the origin is the roll from
-    the origin to ``target`` moved by ``target``; the rows and arrays are moved back.
-
-    Parameters
-    ----------
-    preset : str
-        The design's base parameters; the case's ``p_<name>`` replace some.
-    intervals : int
-        Shooting intervals of each plan.
-    solver : str
-        One of :data:`ocp.rolling.PLAN_SOLVERS`.
-    no_slip : bool
-        Plan with the friction cone at the nodes.
-    replay : bool
-        Replay feasible plans through cvodes (``replay_miss_m``).
-    trajectories : bool
-        Return ``t``, ``position`` and ``tau``.
-    """
-
-    preset: str = "paper"
-    intervals: int = 40
-    solver: str = "ipopt"
-    no_slip: bool = False
-    replay: bool = True
-    trajectories: bool = field(default=False, repr=False)  # not part of the recipe
-    timing_columns = ("solve_time_s",)
-    array_dims = {"t": ("node",), "position": ("node", "xy"), "tau": ("interval", "motor")}
-
-    def planner(self, params: RobotParams, horizon: float, shared: bool):
-        """This process's planner for the structure (or, without shared builds, the design)."""
-        from .planning import RollTask, build_planner, default_substeps
-
-        substeps = default_substeps(params, horizon / self.intervals)
-        task = RollTask(target=(0.0, 0.0), horizon=horizon, intervals=self.intervals,
-                        substeps=substeps, no_slip=self.no_slip)
-        base = RobotParams.preset(self.preset) if shared else params
-        key = ("planner", base, task, self.solver)
-        return worker_cache(key, lambda: build_planner(SphereRobot(base, "quaternion"), task,
-                                                       self.solver))
-
-    def __call__(self, case: dict) -> dict:
-        from .planning import rest_state
-        from .planning import replay as replay_plan
-
-        params = params_with(RobotParams.preset(self.preset),
-                             {k[2:]: v for k, v in case.items() if k.startswith("p_")})
-        shared = _solve_takes_params()
-        target = np.array([case["target_x"], case["target_y"]])
-        planner = self.planner(params, case["horizon_s"], shared)
-        margin = planner.task.rail_margin
-        x0 = rest_state(planner.robot, position=tuple(-target),
-                        rail_range=(params.rail_min + margin, params.rail_max - margin))
-        kwargs = {"params": params} if shared else {}
-        if case["slope_deg"]:
-            from sphererobot.floor import Floor  # the inclined floor, where it exists
-
-            kwargs["floor"] = Floor(slope_deg=case["slope_deg"])
-        plan = planner.solve(x0, **kwargs)
-        _raise_if_stopped()
-        r = plan.result
-        outcome = plan_outcome(plan)
-        row = {"outcome": outcome, "solver_status": str(r.status),
-               "iterations": int(r.iterations), "objective": float(r.cost),
-               "solve_time_s": float(r.solve_time_s), "replay_miss_m": math.nan,
-               "replay_deviation_m": math.nan, "replay_stopped": False}
-        if outcome == "feasible" and self.replay:
-            rp = replay_plan(plan, tol=1e-10)
-            row.update(replay_miss_m=rp["miss_to_target_m"],
-                       replay_deviation_m=rp["max_deviation_m"],
-                       replay_stopped=rp["stop_reason"] is not None)
-        u, x = np.asarray(r.u), np.asarray(r.x)
-        peak = float(np.max(np.abs(u))) if u.size else math.nan
-        row.update(peak_torque_nm=peak, torque_use=peak / params.torque_limit,
-                   **_friction_use(planner.robot, params, x, u, kwargs))
-        if self.trajectories:
-            robot = planner.robot
-            pos = x[:, [robot.index("x"), robot.index("y")]] + target
-            row.update(t=np.asarray(r.t), position=pos, tau=u)
-        return row
-
-
-def _friction_use(robot: SphereRobot, params: RobotParams, x: np.ndarray, u: np.ndarray,
-                  kwargs: dict) -> dict:
-    """Largest ``|F_t| / (mu N)`` and smallest normal force [N] at the plan's nodes."""
-    n = u.shape[0]
-    if n == 0:
-        return {"friction_use": math.nan, "min_normal_n": math.nan}
-    fn = robot.contact_force
-    args = [x[:n].T, u.T]
-    if fn.n_in() == 3:  # the model takes its parameters as an input
-        args.append(np.tile(robot.parameter_vector(params, kwargs.get("floor")), (n, 1)).T)
-    elif params != robot.params:
-        fn = SphereRobot(params, robot.orientation).contact_force
-    friction, normal = (np.asarray(v) for v in fn.map(n)(*args))
-    normal = normal.ravel()
-    mu = params.friction_coefficient
-    tangential = np.linalg.norm(friction, axis=0)
-    use = tangential / np.maximum(mu * normal, 1e-12)
-    return {"friction_use": float(np.max(use)), "min_normal_n": float(np.min(normal))}
-
-
-def design_sweep(*, preset: str = "paper", grid: dict | None = None,
-                 ranges: dict | None = None, samples: int | None = None,
-                 targets=((1.0, 0.0),), horizons=(4.0,), slopes=(0.0,), seed: int = 0,
-                 intervals: int = 40, solver: str = "ipopt", no_slip: bool = False,
-                 replay: bool = True, trajectories: bool = False, **sweep) -> SweepResult:
-    """Plan every design of ``grid`` (or a random sample of ``ranges``) for every task.
-
-    See :func:`design_cases` for the cases and :class:`DesignCase` for the rows: ``outcome``
-    (``feasible``, ``infeasible``, ``not_converged``), ``solver_status``, ``iterations``,
-    ``objective``, ``solve_time_s`` [s], ``replay_miss_m`` and ``replay_deviation_m`` [m],
-    ``peak_torque_nm`` [N m], ``torque_use`` (of the limit), ``friction_use`` (largest
-    ``|F_t| / (mu N)``) and ``min_normal_n`` [N]. A case whose plan is not feasible has
-    status ``failed`` with the outcome as its reason. ``sweep`` goes to
-    :func:`ocp.sweep.run_sweep`.
-    """
-    from .planning import PLAN_SOLVERS
-
-    if solver not in PLAN_SOLVERS:
-        raise ValueError(f"solver {solver!r} is not known; allowed: {', '.join(PLAN_SOLVERS)}")
-    RobotParams.preset(preset)
-    cases = design_cases(grid=grid, ranges=ranges, samples=samples, targets=targets,
-                         horizons=horizons, slopes=slopes, seed=seed)
-    if any(c["slope_deg"] for c in cases) and not _solve_takes_params():
-        raise ValueError("slopes need a planner that takes the floor at solve time")
-    fn = DesignCase(preset=preset, intervals=intervals, solver=solver, no_slip=no_slip,
-                    replay=replay, trajectories=trajectories)
-    return run_sweep(fn, cases, criterion=_plan_failed, trajectories=trajectories, **sweep)
+        return getattr(sweep_design, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
