@@ -116,11 +116,13 @@ def _task(args, params):
                            "preset)")
     horizon = args.horizon or DEFAULT_HORIZON
     substeps = args.substeps or default_substeps(params, horizon / args.intervals)
+    if substeps > LIMITS["substeps"]:
+        raise CliError(f"--horizon {horizon:g} s over --intervals {args.intervals} needs "
+                       f"{substeps} RK4 sub-steps per interval (each at most a quarter of "
+                       f"sqrt(R/g)); the limit is {LIMITS['substeps']}: use more --intervals")
     if args.intervals * substeps > LIMITS["rk4_steps"]:
-        raise CliError(f"--intervals {args.intervals} x {substeps} RK4 sub-steps "
-                       f"(--horizon {horizon:g} s) is {args.intervals * substeps} steps; the "
-                       f"limit is {LIMITS['rk4_steps']}: use fewer intervals or a shorter "
-                       "horizon")
+        raise CliError(f"--intervals {args.intervals} x {substeps} RK4 sub-steps is "
+                       f"{args.intervals * substeps} steps; the limit is {LIMITS['rk4_steps']}")
     return RollTask(
         target=tuple(args.to), horizon=horizon,
         minimum_time=args.minimum_time, intervals=args.intervals, substeps=args.substeps,

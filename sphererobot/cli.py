@@ -43,9 +43,9 @@ LIMITS = {
     "coordinate_m": 1e3,  # |x|, |y| of plan targets and waypoints
     "waypoints": 50,
     "plan_horizon_s": 120.0,
-    "intervals": 1000,  # plan shooting intervals
-    "substeps": 50,  # RK4 sub-steps per interval (plan, export: 100)
-    "rk4_steps": 20_000,  # plan: intervals x sub-steps
+    "intervals": 500,  # plan shooting intervals (500: 4 s to build, 10 s to solve)
+    "substeps": 8,  # plan RK4 sub-steps per interval (8 compiled for minutes, 1.7 GB)
+    "rk4_steps": 2000,  # plan: intervals x sub-steps
     "mpc_horizon": 200,  # prediction intervals
     "rate_hz": (1.0, 1000.0),  # mpc control rate
     "mpc_steps": 200_000,  # --duration x --rate
@@ -476,8 +476,8 @@ def run(argv: Sequence[str] | None = None, extra: Sequence[Callable] = (), *,
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        where = f" {exc.filename}" if exc.filename else ""
-        print(f"error: cannot write or read{where}: {exc.strerror or exc}", file=sys.stderr)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 1
     except Exception as exc:  # noqa: BLE001 (the one place that turns a bug into exit 1)
         text = " ".join(str(exc).split())

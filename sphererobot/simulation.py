@@ -299,12 +299,10 @@ def check_start(robot: SphereRobot, x0) -> np.ndarray:
     x0 = np.asarray(x0, dtype=float).ravel()
     if x0.size != robot.nx or not np.all(np.isfinite(x0)):
         raise ValueError(f"x0 must hold {robot.nx} finite values, got {x0.tolist()}")
-    if np.max(np.abs(x0)) > 1e12:
-        raise ValueError(f"x0 holds {np.max(np.abs(x0)):.3g}; states beyond 1e12 (m, rad, "
-                         "rad/s, m/s) are not physical")
     x0 = x0.copy()
     if robot.orientation == "quaternion":
-        n = float(np.linalg.norm(x0[0:4]))
+        big = float(np.max(np.abs(x0[0:4])))
+        n = big * float(np.linalg.norm(x0[0:4] / big)) if big > 0 else 0.0  # no overflow
         if not 0.5 <= n <= 2.0:
             raise ValueError(f"x0's quaternion (qw, qx, qy, qz) = {x0[0:4].tolist()} has norm "
                              f"{n:.6g}; needs a unit quaternion (a norm in [0.5, 2] is "
@@ -313,13 +311,18 @@ def check_start(robot: SphereRobot, x0) -> np.ndarray:
             log.warning("x0's quaternion has norm %.6g; normalised", n)
         x0[0:4] /= n
     elif abs(np.sin(x0[robot.index("theta")])) < 1e-3:
-        raise ValueError(f"x0 has theta={x0[robot.index('theta')]!r}, at the Euler form's "
+        theta = float(x0[robot.index("theta")])
+        raise ValueError(f"x0 has theta={theta!r}, at the Euler form's "
                          "singularity sin(theta) = 0 (rail 1 vertical); start with theta away "
                          "from 0 and pi, or use the quaternion form")
+    if np.max(np.abs(x0)) > 1e12:
+        raise ValueError(f"x0 holds {np.max(np.abs(x0)):.3g}; states beyond 1e12 (m, rad, "
+                         "rad/s, m/s) are not physical")
     bad = _rail_violation(robot, x0)
     if bad is not None:
         i, _ = bad
-        raise ValueError(f"x0 puts d{i + 1}={x0[robot.rail_indices[i]]!r} outside the rail range "
+        raise ValueError(f"x0 puts d{i + 1}={float(x0[robot.rail_indices[i]])!r} outside the "
+                         "rail range "
                          f"[{robot.params.rail_min}, {robot.params.rail_max}] m")
     return x0
 

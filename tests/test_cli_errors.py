@@ -1,0 +1,163 @@
+"""Exit codes and messages: bad input is one line and exit 2 before any work; an unexpected
+exception is "internal error" and exit 1; the help lists the allowed values."""
+
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from ocp.cli import commands
+from ocp.rolling.references import from_csv
+from sphererobot import RobotParams, SphereRobot, simulate
+from sphererobot.cli import OneLineHandler, run
+
+CLI = [sys.executable, "-m", "ocp.cli"]
+
+
+def cli(argv) -> int:
+    return run(argv, extra=commands())
+
+
+def _one_error_line(capsys) -> str:
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+@pytest.mark.parametrize("command", [["plan", "--to", "1,0"], ["mpc"], ["simulate"],
+                                     ["export"], ["demo"]])
+@pytest.mark.parametrize("kind", ["file", "empty", "under a file"])
+def test_out__a_file_empty_or_unwritable_is_exit_2_before_the_work(tmp_path, capsys, command,
+                                                                   kind):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    out = {"file": str(afile), "empty": "", "under a file": str(afile / "sub")}[kind]
+    start = time.perf_counter()
+    assert cli([*command, "--out", out]) == 2
+    assert time.perf_counter() - start < 5
+    line = _one_error_line(capsys)
+    assert line.startswith("error:") and "--out" in line
+    assert {"file": "is a file", "empty": "is empty", "under a file": "is a file"}[kind] in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]  # nothing written
+
+
+def test_simulate_euler_at_its_default_pose__is_refused_with_one_line(tmp_path, capsys):
+    assert cli(["simulate", "--orientation", "euler", "--out", str(tmp_path / "o")]) == 2
+    line = _one_error_line(capsys)
+    assert "Euler singularity" in line and "--euler 0,1.5708,0" in line
+
+
+def test_plan_repeated_waypoint__names_the_waypoint_not_the_intervals(tmp_path, capsys):
+    assert cli(["plan", "--to", "1,0", "--through", "1,0", "--through", "1,0", "--out",
+                str(tmp_path / "o")]) == 2
+    line = _one_error_line(capsys)
+    assert "--through 1,0 is on the waypoint 1,0" in line and "intervals" not in line
+
+
+def test_unexpected_exception__is_internal_error_exit_1_not_bad_input(tmp_path, capsys,
+                                                                       monkeypatch):
+    # A ValueError raised while the work runs is a bug: it must not pass for bad input.
+    def broken(*args, **kwargs):
+        raise ValueError("a bug in the library")
+
+    monkeypatch.setattr("sphererobot.simulation.simulate", broken)
+    assert cli(["simulate", "--out", str(tmp_path / "o")]) == 1
+    line = _one_error_line(capsys)
+    assert line.startswith("internal error: ValueError: a bug in the library")
+    assert "-v" in line
+
+
+def test_unexpected_exception_with_v__prints_the_traceback(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr("sphererobot.simulation.simulate",
+                        lambda *a, **k: (_ for _ in ()).throw(KeyError("oops")))
+    assert cli(["-v", "simulate", "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err
+    assert "internal error: KeyError" in err and "Traceback" in err
+
+
+def test_help__lists_the_allowed_values_and_the_presets_parameters():
+    for argv, values in [
+        (["simulate"], ["{paper,prototype}", "{paper-fig4}", "{quaternion,euler}"]),
+        (["plan"], ["{ipopt,sqp-hpipm,fatrop,ipopt-exact}"]),
+        (["mpc"], ["{rti,full}", "{line,circle,figure8}"]),
+        (["animate"], ["{auto,fixed,follow}"]),
+        (["export"], ["{quaternion,euler}"]),
+    ]:
+        text = subprocess.run([*CLI, *argv, "--help"], capture_output=True, text=True,
+                              check=True).stdout
+        flat = " ".join(text.split())
+        for v in values:
+            assert v in flat, (argv, v)
+    flat = " ".join(subprocess.run([*CLI, "plan", "--help"], capture_output=True, text=True,
+                                   check=True).stdout.split())
+    for name in ("paper", "prototype"):
+        p = RobotParams.preset(name)
+        assert (f"{name}: R {p.radius:g} m, rails {p.rail_min:g}..{p.rail_max:g} m, "
+                f"|tau| <= {p.torque_limit:g} N m") in flat
+
+
+def test_demo_help__shows_a_plain_percent_sign():
+    text = subprocess.run([*CLI, "demo", "--help"], capture_output=True, text=True,
+                          check=True).stdout
+    assert "10 % off" in " ".join(text.split()) and "%%" not in text
+
+
+def test_logging__warnings_are_one_line_once_and_compile_info_is_shown(capsys):
+    handler = OneLineHandler(verbose=0)
+    logger = logging.getLogger("ocp.some.module")
+    records = [logging.LogRecord("ocp.mpc", logging.WARNING, __file__, 1,
+                                 "RTI step failed (%s);\n applying the shifted plan", ("x",),
+                                 None),
+               logging.LogRecord("ocp.mpc", logging.WARNING, __file__, 1,
+                                 "RTI step failed (%s);\n applying the shifted plan", ("y",),
+                                 None),
+               logging.LogRecord("ocp.compile", logging.INFO, __file__, 1,
+                                 "compiling F once, cached in %s", ("/c",), None),
+               logging.LogRecord("ocp.solvers", logging.INFO, __file__, 1, "detail", (), None)]
+    for r in records:
+        if handler.filter(r):
+            handler.emit(r)
+    assert logger is not None
+    assert capsys.readouterr().err.splitlines() == [
+        "warning: RTI step failed (x); applying the shifted plan",
+        "compiling F once, cached in /c"]
+
+
+def test_from_csv__a_file_without_header_keeps_its_first_waypoint(tmp_path):
+    path = tmp_path / "p.csv"
+    path.write_text("0.5,0\n1,0\n1,1\n")
+    assert from_csv(path, speed=0.3).points[0].tolist() == [0.5, 0.0]
+    path.write_text("x,y\n0.5,0\n1,0\n")
+    assert from_csv(path, speed=0.3).points.tolist() == [[0.5, 0.0], [1.0, 0.0]]
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("0.5,zero\n1,0\n1,1\n", "line 1: '0.5,zero' is not 'x,y'"),
+    ("0,0,0\n1,0,0\n", "line 1: '0,0,0' is not 'x,y'"),
+    ("x,y\n0,0\nx,y\n", "line 3"),
+])
+def test_from_csv__a_first_row_that_is_not_a_header_is_an_error(tmp_path, text, fragment):
+    path = tmp_path / "p.csv"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=fragment):
+        from_csv(path, speed=0.3)
+
+
+def test_simulate_api__a_quaternion_scaled_by_1e200_is_refused_naming_its_norm():
+    robot = SphereRobot(RobotParams.paper(), "quaternion")
+    x0 = robot.state_from_rotation(np.eye(3), position=(0, 0), d=[0.5] * 4)
+    x0[0:4] *= 1e200
+    with pytest.raises(ValueError, match="quaternion .* has norm 1e\\+200"):
+        simulate(robot, x0, "hold", [0.0, 0.1])
+
+
+def test_simulate_api__euler_theta_zero_is_refused_naming_theta():
+    robot = SphereRobot(RobotParams.paper(), "euler")
+    x0 = robot.state_from_euler([0.0, 0.0, 0.0, 0, 0, 0.5, 0.5, 0.5, 0.5], [0.0] * 7)
+    with pytest.raises(ValueError, match="theta=0.0, at the Euler form's singularity"):
+        simulate(robot, x0, "hold", [0.0, 0.1])
