@@ -66,8 +66,9 @@ class Progress:
         else:
             if now - self._last < self.every:
                 return
-            self.stream.write(f"{self.label}: {done}/{self.total} steps ({100 * frac:.0f} %), "
-                              f"{now - self._start:.0f} s, {' '.join(extra.split())}".rstrip(", ") + "\n")
+            line = (f"{self.label}: {done}/{self.total} steps ({100 * frac:.0f} %), "
+                    f"{now - self._start:.0f} s, {' '.join(extra.split())}")
+            self.stream.write(line.rstrip(", ") + "\n")
         self._last = now
         self.stream.flush()
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import os
 import shutil
 import sys
 import tempfile
@@ -367,7 +366,7 @@ def run_simulate(args) -> int:
     from .model import SphereRobot
     from .params import RobotParams
     from .results import write_simulation
-    from .scenarios import SCENARIOS, run_scenario, scenario_start
+    from .scenarios import SCENARIOS, scenario_start
     from .simulation import check_start, simulate
 
     guard = args.guard

@@ -37,7 +37,7 @@ def paper_fig4() -> Scenario:
     """The free roll of Figure 4: eq. (33), mass 1 on the shell held by its motor.
 
     Eq. (33) as printed sets ``xdot = ydot = 0`` while the sphere turns; the run uses the
-    consistent velocities instead (PHYSICS.md item 5) and holds the masses (item 5b).
+    consistent velocities instead (docs/physics.md, item 5) and holds the masses (item 5b).
     """
     pi = np.pi
     return Scenario(

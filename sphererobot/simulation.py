@@ -333,7 +333,8 @@ def _failure(robot: SphereRobot, exc: RuntimeError, t: float, x: np.ndarray) -> 
         raise KeyboardInterrupt from exc
     lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
     last = re.sub(r"^\.\.\./\S+:\d+: ", "", lines[-1]) if lines else "no message"
-    text = f"integrator failed at t={t:.6g} s ({last.replace(' Consult CVODES documentation.', '')})"
+    last = last.replace(" Consult CVODES documentation.", "")
+    text = f"integrator failed at t={t:.6g} s ({last})"
     if "TOO_MUCH_WORK" in str(exc) or "mxstep" in str(exc).lower():
         text += "; the motion is too fast for the tolerance"
     if robot.orientation == "euler" and abs(np.sin(x[robot.index("theta")])) < 1e-2:

@@ -161,3 +161,22 @@ def test_simulate_api__euler_theta_zero_is_refused_naming_theta():
     x0 = robot.state_from_euler([0.0, 0.0, 0.0, 0, 0, 0.5, 0.5, 0.5, 0.5], [0.0] * 7)
     with pytest.raises(ValueError, match="theta=0.0, at the Euler form's singularity"):
         simulate(robot, x0, "hold", [0.0, 0.1])
+
+
+def test_progress__off_a_terminal_writes_plain_lines_not_redraws():
+    import io
+
+    from ocp.closed_loop import Progress
+
+    stream = io.StringIO()  # not a terminal
+    bar = Progress(10, "MPC line", stream=stream, every=0.0)
+    for k in range(1, 4):
+        bar.update(k, "step   1.00 ms")
+    bar.close()
+    lines = stream.getvalue().splitlines()
+    assert "\r" not in stream.getvalue()
+    assert lines == [f"MPC line: {k}/10 steps ({10 * k} %), 0 s, step 1.00 ms" for k in (1, 2, 3)]
+    quiet = io.StringIO()
+    slow = Progress(10, "MPC", stream=quiet, every=3600.0)
+    slow.update(5)
+    assert quiet.getvalue() == ""  # throttled to one line every `every` seconds
