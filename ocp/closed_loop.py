@@ -145,6 +145,8 @@ def run_loop(*, x0: np.ndarray, steps: int, dt: float,
                 try:
                     x_next = np.asarray(plant(xs[-1], u, t, dt), dtype=float)
                 except RuntimeError as exc:
+                    if "KeyboardInterrupt" in str(exc):
+                        break  # Ctrl-C inside the integrator, where no handler deferred it
                     # cvodes giving up (too much work, a failed step): a result, not a crash.
                     reason = (f"plant integration failed at t={t:.6g} s: "
                               f"{_last_line(exc)}")
