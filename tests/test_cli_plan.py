@@ -134,3 +134,25 @@ def test_plan_console_script__bad_flag_prints_one_line_without_traceback(tmp_pat
 
 def test_plan_solver_choices__are_the_planner_solvers():
     assert SOLVER_CHOICES == PLAN_SOLVERS
+
+
+def test_runs_api__what_the_command_does_a_notebook_can_do(tmp_path):
+    """The command is a thin parser over ocp.rolling.runs: the same calls give the same files."""
+    from ocp.rolling.planning import RollTask, build_planner
+    from ocp.rolling.runs import plan_roll, save_plan
+    from sphererobot import SphereRobot
+
+    robot = SphereRobot(RobotParams.paper(), "quaternion")
+    planner = build_planner(robot, RollTask(target=(1.0, 0.0), horizon=4.0, intervals=20))
+    plan, stop = plan_roll(planner, verify=True)
+    assert stop is None and plan.success and plan.verify["miss_to_target_m"] < 1e-2
+    files = save_plan(plan, tmp_path / "ok", robot=robot)
+    assert [f.name for f in files] == ["plan.json", "plan.npz", "plan.png"]
+    data = json.loads(files[0].read_text())
+    assert data["stop_reason"] is None and data["success"] is True
+    # A run stopped early is never marked converged, whatever the solver said.
+    stopped = json.loads(save_plan(plan, tmp_path / "stopped", robot=robot,
+                                   stop_reason="interrupted (SIGINT)")[0].read_text())
+    assert stopped["success"] is False and stopped["outcome"] == "not_converged"
+    assert stopped["stop_reason"] == "interrupted (SIGINT)"
+    assert [p.name for p in (tmp_path / "ok").iterdir() if p.name.startswith(".")] == []
