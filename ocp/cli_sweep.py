@@ -27,6 +27,7 @@ from sphererobot.cli import (
 )
 
 from .cli_mpc import _check_run, _path_arg, _push_arg
+from .cli_plan import SOLVER_CHOICES as PLAN_SOLVERS
 
 __all__ = ["add_sweep", "run_design", "run_mc"]
 
@@ -134,7 +135,9 @@ def add_sweep(sub) -> None:
                     default=20.0, metavar="HZ", help="control rate (default 20 Hz)")
     mc.add_argument("--horizon", type=positive_int("--horizon", L["mpc_horizon"]), default=20,
                     metavar="N", help="prediction intervals (default 20)")
-    mc.add_argument("--scheme", type=choice("scheme", ("rti", "full")), default="rti")
+    mc.add_argument("--scheme", type=choice("scheme", ("rti", "full")), default="rti",
+                    metavar="{rti,full}", help="rti (default): one SQP step per period; full: "
+                                               "solve to tolerance")
     mc.add_argument("--mismatch", type=number("--mismatch", above=-0.5, below=1.0),
                     default=0.0, metavar="F", help="centre of the plant's parameters, e.g. 0.1")
     mc.add_argument("--noise", type=number("--noise", at_least=0.0, at_most=1.0), default=0.0,
@@ -178,8 +181,8 @@ def add_sweep(sub) -> None:
     d.add_argument("--slopes", type=floats(None, "--slopes"), default=[0.0],
                    metavar="DEG1,DEG2", help="floor slopes [deg] (default flat)")
     d.add_argument("--intervals", type=positive_int("--intervals", L["intervals"]), default=40)
-    d.add_argument("--solver", type=choice("solver", ("ipopt", "sqp-hpipm", "fatrop",
-                                                      "ipopt-exact")), default="ipopt")
+    d.add_argument("--solver", type=choice("solver", PLAN_SOLVERS), default="ipopt",
+                   metavar="{" + ",".join(PLAN_SOLVERS) + "}", help="planner (default ipopt)")
     d.add_argument("--no-slip", action="store_true", help="plan inside the friction cone")
     d.add_argument("--no-replay", action="store_true", help="skip the cvodes replays")
     d.add_argument("--seed", type=_count("--seed"), default=0)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import io
+import logging
 import sys
 import time
 
@@ -10,7 +12,7 @@ import pytest
 import xarray as xr
 
 import ocp
-from ocp.sweep import SweepMismatch, case_seed, run_sweep, worker_cache
+from ocp.sweep import SweepMismatch, SweepProgress, case_seed, run_sweep, worker_cache
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -139,13 +141,30 @@ def test_case_seed__rejects_negative():
         case_seed(-1, 0)
 
 
+def test_progress__counts_and_time_left_a_line_at_a_time_off_a_terminal():
+    stream = io.StringIO()
+    bar = SweepProgress(4, done=1, stream=stream, interval_s=0.0)
+    for status in ("ok", "failed", "error"):
+        bar.update(status)
+    bar.close()
+    lines = stream.getvalue().splitlines()
+    assert lines[-1].startswith("sweep: 4/4 cases, 1 failed, 1 errors, 0 timeouts, 0 s left")
+    assert len(lines) == 3 and "\r" not in stream.getvalue()
+
+
 @pytest.mark.slow
 def test_run_sweep__serial_equals_distributed_on_two_workers():
+    from distributed import LocalCluster
+
     cloudpickle = pytest.importorskip("cloudpickle")
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests
     cases = _cases(8, extra={2: {"raise": True}, 5: {"hang": True}})
     serial = run_sweep(plan_case, cases, serial=True, time_limit_s=1.0)
-    dist = run_sweep(plan_case, cases, workers=2, time_limit_s=1.0)
+    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None,
+                      silence_logs=logging.ERROR) as cluster:
+        # an existing cluster by its address, as --scheduler tcp://HOST:PORT gives it
+        dist = run_sweep(plan_case, cases, scheduler=cluster.scheduler_address,
+                         time_limit_s=1.0)
     assert dist.workers == 2
     assert serial.comparable().equals(dist.comparable())
     assert list(dist.table["status"]).count("ok") == 6
