@@ -2,6 +2,10 @@
 
 Run: ``python benchmarks/sweep.py [--n 16] [--workers 2]``.
 
+The workers need a core each to show their throughput: on a machine shared with other work the
+figure drops (the benchmark prints the load average then, and the CPU time per case beside the
+wall time).
+
 Design sweep: the paper preset with moving masses 0.2, 0.25 and 0.3 kg, each planned to
 (1, 0), (1.5, 0.5) and (2, 0) m in 4 s (N = 40, IPOPT) and replayed through cvodes. First in a
 fresh compile cache (the libraries compiled for the nine cases are counted), then again with
@@ -124,6 +128,8 @@ def mc_figures(n: int, workers: int) -> dict:
             "worker_build_s": worker_build_s,
             "case_s_serial": float(np.mean(serial.table["elapsed_s"])),
             "case_s_dist": busy / n,
+            "cpu_s_serial": float(np.mean(serial.table["cpu_s"])),
+            "cpu_s_dist": float(np.mean(dist.table["cpu_s"])),
             "overhead_ms": 1e3 * (dist_s * workers - busy) / n,
             "failed": serial.counts()["failed"],
             "rms_median_mm": 1e3 * float(np.median(serial.table["rms_error_m"])),
@@ -154,6 +160,8 @@ def main() -> None:
         ("throughput ratio", "-", f"{m['speedup']:.2f}x"),
         ("time in a case, serial / on a worker", f"{d['solve_time_median_s']:.2f} s solve",
          f"{m['case_s_serial']:.2f} s / {m['case_s_dist']:.2f} s"),
+        ("CPU in a case, serial / on a worker", "-",
+         f"{m['cpu_s_serial']:.2f} s / {m['cpu_s_dist']:.2f} s"),
         ("per-task overhead", "-", f"{m['overhead_ms']:.0f} ms"),
         ("cluster start, worker builds", "-", f"{m['start_s']:.1f} s, "
                                               f"{m['worker_build_s']:.1f} s"),
@@ -178,6 +186,10 @@ def main() -> None:
     }
     print("\ngoals (issue 9): " + "; ".join(f"{k}: {'met' if v else 'NOT met'}"
                                              for k, v in goals.items()))
+    if m["speedup"] < 1.7 and m["case_s_dist"] > 1.3 * m["cpu_s_dist"]:
+        print(f"note: a case on a worker took {m['case_s_dist']:.2f} s of wall time for "
+              f"{m['cpu_s_dist']:.2f} s of CPU: the workers did not get a core each (load "
+              f"average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
     print(f"\ntotal benchmark time {time.perf_counter() - start:.0f} s")
 
 

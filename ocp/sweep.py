@@ -50,7 +50,7 @@ __all__ = ["BLAS_ENV", "RUNNER_COLUMNS", "STATUSES", "CaseTimeout", "SweepMismat
 
 log = logging.getLogger(__name__)
 
-RUNNER_TIMING = ("elapsed_s", "worker")
+RUNNER_TIMING = ("elapsed_s", "cpu_s", "worker")
 
 
 # -- seeds and the per-process cache --------------------------------------------------------
@@ -124,7 +124,8 @@ class SweepResult:
     table : pandas.DataFrame
         One row per case, in the order of the cases: ``case_id``, ``status`` (one of
         :data:`STATUSES`), ``reason`` (the failed criterion, the exception or the limit),
-        ``elapsed_s`` [s], ``worker`` (host:pid), the case's inputs and the row's outputs.
+        ``elapsed_s`` (wall time) and ``cpu_s`` (this process's CPU time) of the case [s],
+        ``worker`` (host:pid), the case's inputs and the row's outputs.
     trajectories : xarray.Dataset or None
         The rows' arrays along a ``case`` dimension (padded with NaN), when there are any.
     out : Path or None
@@ -337,7 +338,8 @@ def run_sweep(fn: Callable[[dict], dict], cases: Sequence[dict], *,
             continue  # interrupted: the journal keeps what ran
         status, reason = _status(rec, criterion)
         rows.append({"case_id": case["case_id"], "status": status, "reason": reason,
-                     "elapsed_s": rec["elapsed_s"], "worker": rec["worker"],
+                     "elapsed_s": rec["elapsed_s"], "cpu_s": rec.get("cpu_s", math.nan),
+                     "worker": rec["worker"],
                      **{k: v for k, v in case.items() if k != "case_id"}, **rec["row"]})
         if trajectories:
             a = rec.get("arrays") or (store.arrays(case["case_id"])

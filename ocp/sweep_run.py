@@ -17,15 +17,15 @@ from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["BLAS_ENV", "RUNNER_COLUMNS", "STATUSES", "CaseTimeout", "SweepProgress", "execute",
-           "run_distributed"]
+__all__ = ["BLAS_ENV", "RUNNER_COLUMNS", "SCALARS", "STATUSES", "CaseTimeout", "SweepProgress",
+           "execute", "run_distributed"]
 
 log = logging.getLogger(__name__)
 
 #: A case's status: ran and passed the criterion, ran and failed it, raised, ran too long.
 STATUSES = ("ok", "failed", "error", "timeout")
-#: Columns the runner adds; ``elapsed_s`` and ``worker`` differ from run to run.
-RUNNER_COLUMNS = ("case_id", "status", "reason", "elapsed_s", "worker")
+#: Columns the runner adds; ``elapsed_s``, ``cpu_s`` and ``worker`` differ from run to run.
+RUNNER_COLUMNS = ("case_id", "status", "reason", "elapsed_s", "cpu_s", "worker")
 #: The workers' environment: one BLAS thread each (the workers are the parallelism).
 BLAS_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
@@ -72,7 +72,7 @@ def _one_line(exc: BaseException) -> str:
 
 def execute(fn: Callable[[dict], dict], case: dict, time_limit_s: float | None) -> dict:
     """Run one case; return ``{"case": ..., "row": ..., "arrays": ..., "status": ...}``."""
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     tid = threading.get_ident()
     lock, state = threading.Lock(), {"done": False, "fired": False}
 
@@ -105,7 +105,7 @@ def execute(fn: Callable[[dict], dict], case: dict, time_limit_s: float | None) 
         _raise_in(tid, None)  # the limit fired as the case returned: drop the pending raise
         status, reason = "timeout", f"exceeded the time limit of {time_limit_s:g} s"
     return {"case": case, "row": row, "arrays": arrays, "status": status, "reason": reason,
-            "elapsed_s": time.perf_counter() - start,
+            "elapsed_s": time.perf_counter() - start, "cpu_s": time.process_time() - cpu,
             "worker": f"{socket.gethostname()}:{os.getpid()}"}
 
 
@@ -221,7 +221,8 @@ def _map(client, fn, todo: list[dict], finished, time_limit_s: float | None) -> 
                 rec = fut.result()
             except Exception as exc:  # the worker died or the task failed outside the case
                 rec = {"case": case, "row": {}, "arrays": {}, "status": "error",
-                       "reason": _one_line(exc), "elapsed_s": math.nan, "worker": ""}
+                       "reason": _one_line(exc), "elapsed_s": math.nan, "cpu_s": math.nan,
+                       "worker": ""}
             finished(rec)
             submit()
         if grace is not None:
@@ -233,6 +234,6 @@ def _map(client, fn, todo: list[dict], finished, time_limit_s: float | None) -> 
                     finished({"case": case, "row": {}, "arrays": {}, "status": "timeout",
                               "reason": f"no answer {grace:g} s after it started (limit "
                                         f"{time_limit_s:g} s)",
-                              "elapsed_s": now - t0, "worker": ""})
+                              "elapsed_s": now - t0, "cpu_s": math.nan, "worker": ""})
                     submit()
     return slots
