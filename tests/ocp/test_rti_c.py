@@ -35,7 +35,7 @@ def di() -> CondensedRtiController:
 
 
 def _reference_qp(H, g, lb, ub, A=None, lba=None, uba=None):
-    """OSQP to 1e-10 with its polishing (an equality-constrained solve on its active set).
+    """OSQP to 1e-9 with its polishing (an equality-constrained solve on its active set).
 
     Not qpOASES (it returned x > ub with n = 1 and an infinite lower bound) nor qrqp (it
     returned an infeasible point as a success on one of these QPs).
@@ -44,7 +44,7 @@ def _reference_qp(H, g, lb, ub, A=None, lba=None, uba=None):
     H = ca.DM(scipy.sparse.csc_matrix(np.triu(H) + np.triu(H, 1).T))  # OSQP wants it sparse
     A = ca.DM(scipy.sparse.csc_matrix(np.zeros((0, n)) if A is None else A))
     qp = ca.conic("ref", "osqp", {"h": H.sparsity(), "a": A.sparsity()},
-                  {"osqp": {"eps_abs": 1e-11, "eps_rel": 1e-11, "max_iter": 200000,
+                  {"osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 200000,
                             "polish": True, "verbose": False}})
     args = {"h": H, "g": g, "lbx": lb, "ubx": ub, "a": A}
     if A.size1():
@@ -121,13 +121,32 @@ def _step_reference(k):
     return np.broadcast_to(target, (N + 1, 4))
 
 
-def _check_loop_against_full_qps(c, refs_at, x0, steps, dt, every=1):
-    """Run ``c`` in closed loop on its own RK4 step; every ``every`` steps, solve the full
-    (uncondensed) Gauss-Newton QP at the same shifted iterate with OSQP. Returns the largest
-    difference in dw and the number of steps with active bounds."""
+def _kkt_violation(h, q, A, b, lb, ub, dw):
+    """How far ``dw`` is from the KKT conditions of ``min 1/2 dw'h dw + q'dw, A dw = b,
+    lb <= dw <= ub`` (strictly convex on A's null space, so a zero means the optimum):
+    multipliers by least squares on the active set, then the largest of the stationarity
+    residual, the wrong-signed bound multipliers (both relative to max(1, |q|)) and the
+    infeasibility."""
+    low, up = np.abs(dw - lb) <= 1e-12, np.abs(dw - ub) <= 1e-12
+    act = low | up
+    K = np.vstack([A, np.eye(dw.size)[act]]).T
+    rhs = -(h @ dw + q)
+    mult = np.linalg.lstsq(K, rhs, rcond=None)[0]
+    nu = mult[A.shape[0]:]
+    wrong = np.where(low[act], nu, -nu)  # a lower bound pushes up: its multiplier is <= 0
+    scale = max(1.0, np.max(np.abs(q)))
+    return max(np.max(np.abs(K @ mult - rhs)) / scale, max(0.0, np.max(wrong, initial=0)) / scale,
+               np.max(np.abs(A @ dw - b)), np.max(np.maximum(lb - dw, dw - ub)))
+
+
+def _check_loop_against_full_qps(c, refs_at, x0, steps, dt, osqp_at=()):
+    """Run ``c`` in closed loop on its own RK4 step; at every step, check the step dw against
+    the KKT conditions of the full (uncondensed) Gauss-Newton QP at the same shifted iterate,
+    and at the steps ``osqp_at`` against that QP solved by OSQP. Returns the largest KKT
+    violation, the largest difference from OSQP and the number of steps with active bounds."""
     tr = c.transcription
     w_shift, _ = _shift_index(tr)  # MpcController's shift, the reference for rti_shift
-    x, worst, active = np.array(x0, float), 0.0, 0
+    x, kkt, worst, active = np.array(x0, float), 0.0, 0.0, 0
     for k in range(steps):
         refs = refs_at(k)
         w0 = c.w if k == 0 else c.w[w_shift]
@@ -135,18 +154,24 @@ def _check_loop_against_full_qps(c, refs_at, x0, steps, dt, every=1):
         step = c.step(x, refs)
         assert step.success, step.status
         active += int(c.last_info[3] > 0)
-        if k % every == 0:
-            h, q, A, b, lbw, ubw = _full_qp(tr, w0, tr.parameters(x, refs))
-            dw = _reference_qp(h, q, lbw, ubw, A, b, b)
-            worst = max(worst, np.max(np.abs(c.w - w0 - dw)))
+        h, q, A, b, lbw, ubw = _full_qp(tr, w0, tr.parameters(x, refs))
+        dw = c.w - w0
+        kkt = max(kkt, _kkt_violation(h, q, A, b, lbw, ubw, dw))
+        if k in osqp_at:
+            worst = max(worst, np.max(np.abs(dw - _reference_qp(h, q, lbw, ubw, A, b, b))))
         x = np.asarray(tr.step(x, step.u, dt)[0]).ravel()
-    return worst, active
+    return kkt, worst, active
 
 
-def test_every_qp_of_a_closed_loop__matches_the_full_qp_solved_by_osqp(di):
+def test_every_qp_of_a_closed_loop__solves_the_full_qp(di):
+    """The step of every iteration is the full QP's solution (KKT to 1e-10); where the
+    reference jumps (the largest active sets, 22-23 bounds) it is OSQP's to 1e-6. (OSQP's
+    polished solutions are the less accurate ones: 1e-12 against 1e-15 KKT residual.)"""
     di.reset()
-    worst, active = _check_loop_against_full_qps(di, _step_reference, np.zeros(4), 50, DT)
+    kkt, worst, active = _check_loop_against_full_qps(di, _step_reference, np.zeros(4), 50,
+                                                      DT, osqp_at=(0, 15, 30, 45))
     assert active >= 10  # the bounds were active in many of these QPs
+    assert kkt <= 1e-10
     assert worst <= 1e-6
 
 
@@ -210,14 +235,20 @@ def robot_case():
 
 
 @pytest.mark.slow
-def test_robot_qp_solutions__match_the_full_qp_solved_by_osqp(robot_case):
+def test_robot_qp_solutions__solve_the_full_qp(robot_case):
+    """From 0.36 m off the path the torques saturate (31 bounds active in the first QP)."""
     tracker, c, x0, path = robot_case
+    robot = tracker.robot
+    x0 = x0.copy()
+    x0[robot.index("x")] -= 0.3
+    x0[robot.index("y")] += 0.2
     c.reset()
     c.warm_up(x0, tracker.refs(path, 0.0))
     dt = tracker.spec.dt
-    worst, active = _check_loop_against_full_qps(
-        c, lambda k: tracker.refs(path, k * dt), x0, 25, dt, every=3)
-    assert active >= 5  # torque bounds were active in these QPs
+    kkt, worst, active = _check_loop_against_full_qps(
+        c, lambda k: tracker.refs(path, k * dt), x0, 20, dt, osqp_at=(0, 8, 16))
+    assert active >= 10  # torque bounds were active in most of these QPs
+    assert kkt <= 1e-10
     assert worst <= 1e-6
 
 
