@@ -6,11 +6,15 @@ variables; the cost is the sum of squared measurement residuals, each divided by
 standard deviation; the shooting defects ``x_{k+1} - F(x_k, u_k, p)`` are equality
 constraints (Bock and Plitt's multiple shooting, as in Bock, "Recent advances in parameter
 identification techniques for ODE", 1983). It is solved by a constrained Gauss-Newton
-method: each iteration solves the sparse KKT system of the linearised problem.
+method: each iteration linearises every interval and every sample, and solves the linearised
+problem by condensing (the linearised defects express every node's step by the first
+node's and the parameters'), which is the lifted problem's Newton step at the cost of a
+small dense least-squares problem.
 
-The parameters' covariance is the parameter block of the inverse of that KKT matrix at the
-solution (the constrained Gauss-Newton covariance: exact for a linear model with Gaussian
-noise of the stated standard deviations; the first-order approximation otherwise).
+The parameters' covariance is the parameter block of the inverse of the condensed normal
+matrix at the solution (the constrained Gauss-Newton covariance: exact for a linear model
+with Gaussian noise of the stated standard deviations; the first-order approximation
+otherwise).
 """
 
 from __future__ import annotations
@@ -23,8 +27,8 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+
+from .compile import compile_function
 
 __all__ = ["FitMeasurement", "FitResult", "fit_parameters"]
 
@@ -111,8 +115,8 @@ def _rk4(f, x, u, dt, p, substeps: int):
 
 def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
                    y: Mapping[str, np.ndarray], p_nominal, directions, names: Sequence[str],
-                   x_guess, substeps: int = 1, max_iter: int = 30,
-                   tol: float = 1e-9) -> FitResult:
+                   x_guess, substeps: int = 1, max_iter: int = 30, tol: float = 1e-9,
+                   compiled: bool = True) -> FitResult:
     """Fit parameters to a logged run by multiple-shooting least squares.
 
     Parameters
@@ -131,6 +135,7 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
     x_guess : (K + 1, nx) initial guess of the states.
     substeps : RK4 sub-steps per sample interval.
     max_iter, tol : Gauss-Newton iterations, and the tolerance on the step and the defects.
+    compiled : compile the step's and the measurements' Jacobians to C.
 
     Returns
     -------
@@ -157,15 +162,13 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
 
     xs, us, dts, ps = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("dt"), \
         ca.SX.sym("p", p0.size)
-    F = ca.Function("F", [xs, us, dts, ps], [_rk4(model.f, xs, us, dts, ps, substeps)])
-    X = ca.MX.sym("X", nx, K + 1)
-    th = ca.MX.sym("theta", nth)
-    p = ca.DM(p0) + ca.mtimes(ca.DM(D), th)
-    P = ca.repmat(p, 1, K)
-    U = ca.DM(u.T)
-    defects = X[:, 1:] - F.map(K)(X[:, :-1], U, ca.DM(np.diff(t)).T, P)
-    res, masks, rows = [], {}, {}
-    start = 0
+    xf = _rk4(model.f, xs, us, dts, ps, substeps)
+    # Each interval's step and each sample's prediction with their Jacobians, compiled and
+    # mapped over the log; the sparse Jacobians of the whole problem are assembled from them.
+    step = ca.Function("fit_step", [xs, us, dts, ps], [xf, ca.densify(ca.jacobian(xf, xs)),
+                                                       ca.densify(ca.jacobian(xf, ps))])
+    step = _compiled(step, compiled).map(K)
+    ys_pred, ws, masks, rows = [], [], {}, {}
     for m in measurements:
         if m.name not in y:
             raise ValueError(f"no readings for measurement {m.name!r}")
@@ -173,52 +176,100 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
         ny = m.std.size
         if yv.shape != (K, ny):
             raise ValueError(f"readings {m.name!r} must be ({K}, {ny}), got {yv.shape}")
-        mask = np.isfinite(yv)
-        args = [X[:, 1:], U, P][:m.h.n_in()]
-        pred = m.h.map(K)(*args)
-        w = (mask / m.std[:, None].T).T  # (ny, K): 1/std where sampled, 0 where not
-        res.append(ca.vec((pred - ca.DM(np.where(mask, yv, 0.0).T)) * ca.DM(w)))
-        masks[m.name] = mask
-        rows[m.name] = (start, ny)
-        start += ny * K
-    w_all = ca.vertcat(ca.vec(X), th)
-    r, g = ca.vertcat(*res), ca.vec(defects)
-    fn = ca.Function("fit", [w_all], [r, g, ca.jacobian(r, w_all), ca.jacobian(g, w_all)])
-    nw = w_all.shape[0]
-    w = np.concatenate([xg.ravel(), np.zeros(nth)])  # vec(X) is column-major: node by node
+        hx = m.h(*[xs, us, ps][:m.h.n_in()])
+        hf = ca.Function(f"fit_h_{m.name}", [xs, us, ps], [
+            ca.densify(hx), ca.densify(ca.jacobian(hx, xs)), ca.densify(ca.jacobian(hx, ps))])
+        ys_pred.append((_compiled(hf, compiled).map(K), np.where(np.isfinite(yv), yv, 0.0),
+                        np.isfinite(yv) / m.std))
+        masks[m.name] = np.isfinite(yv)
+    dts_v = np.diff(t)
+    nz = nx + nth
+
+    def evaluate(X, theta):
+        """Defects and residuals with their Jacobian blocks, node by node."""
+        p = p0 + D @ theta
+        P = np.repeat(p[:, None], K, axis=1)
+        xf_, ax, ap = (np.asarray(v) for v in step(X[:-1].T, u.T, dts_v[None, :], P))
+        g = X[1:] - xf_.T  # (K, nx)
+        ax = ax.reshape(nx, nx, K, order="F").transpose(2, 0, 1)
+        ap = ap.reshape(nx, p0.size, K, order="F").transpose(2, 0, 1) @ D
+        meas = []
+        for hf, yv, wt in ys_pred:
+            ny = yv.shape[1]
+            hv, hx, hp = (np.asarray(v) for v in hf(X[1:].T, u.T, P))
+            r = (hv.T - yv) * wt
+            hx = hx.reshape(ny, nx, K, order="F").transpose(2, 0, 1) * wt[:, :, None]
+            hp = (hp.reshape(ny, p0.size, K, order="F").transpose(2, 0, 1) @ D) * wt[:, :, None]
+            meas.append((r, hx, hp))
+        return g, ax, ap, meas
+
+    def gauss_newton_step(X, theta):
+        """The step of the linearised problem, and the normal matrix in (dx0, dtheta).
+
+        Multiple shooting condensed: the linearised defects ``dx_{k+1} = A_k dx_k + B_k
+        dtheta - g_k`` give every node's step as ``Phi_k (dx0, dtheta) + c_k``; the least
+        squares in the nx + n_fit unknowns is then small and dense. The same step as the
+        KKT system of the lifted problem, at a fraction of its cost.
+        """
+        g, ax, ap, meas = evaluate(X, theta)
+        phi = np.zeros((K + 1, nx, nz))
+        c = np.zeros((K + 1, nx))
+        phi[0, :, :nx] = np.eye(nx)
+        for k in range(K):
+            phi[k + 1] = ax[k] @ phi[k]
+            phi[k + 1, :, nx:] += ap[k]
+            c[k + 1] = ax[k] @ c[k] - g[k]
+        M = np.zeros((nz, nz))
+        b = np.zeros(nz)
+        cost = 0.0
+        for r, hx, hp in meas:
+            jz = np.einsum("kyx,kxz->kyz", hx, phi[1:])
+            jz[:, :, nx:] += hp
+            const = r + np.einsum("kyx,kx->ky", hx, c[1:])
+            M += np.einsum("kyz,kyw->zw", jz, jz)
+            b += np.einsum("kyz,ky->z", jz, const)
+            cost += float(np.sum(r * r))
+        return M, b, phi, c, g, cost, meas
+
+    X = xg.copy()
+    theta = np.zeros(nth)
     t0 = time.perf_counter()
     status, converged, it = "max_iter", False, 0
     for it in range(1, max_iter + 1):
-        rv, gv, jr, jg = fn(w)
-        rv, gv = np.asarray(rv).ravel(), np.asarray(gv).ravel()
-        jr, jg = _csc(jr), _csc(jg)
-        kkt = _kkt(jr, jg)
-        rhs = -np.concatenate([jr.T @ rv, gv])
+        M, b, phi, c, g, cost, _ = gauss_newton_step(X, theta)
+        Md = M.copy()
+        # Directions no reading sees (position and heading of a rolling robot without a
+        # position fix) stay where the guess has them instead of making M singular.
+        Md[np.diag_indices(nx)] += DAMPING * max(float(np.abs(np.diag(M)).max()), 1.0)
         try:
-            sol = spla.splu(kkt).solve(rhs)
-        except RuntimeError as exc:
-            status = f"singular KKT matrix ({exc}): the parameters are not identifiable " \
+            z = -np.linalg.solve(Md, b)
+        except np.linalg.LinAlgError as exc:
+            status = f"singular normal matrix ({exc}): the parameters are not identifiable " \
                 "from this log"
             break
-        dw = sol[:nw]
-        w = w + dw
-        step = np.abs(dw[-nth:]).max()
+        X = X + np.einsum("kxz,z->kx", phi, z) + c
+        theta = theta + z[nx:]
+        step_size = float(np.abs(z[nx:]).max())
         log.info("identification iteration %d: cost %.6g, max defect %.3g, parameter step "
-                 "%.3g", it, 0.5 * rv @ rv, np.abs(gv).max(), step)
-        if step < tol and np.abs(gv).max() < math.sqrt(tol):
+                 "%.3g", it, 0.5 * cost, np.abs(g).max(), step_size)
+        if step_size < tol and np.abs(g).max() < math.sqrt(tol):
             converged, status = True, "converged"
             break
-    rv, gv, jr, jg = fn(w)
-    rv, gv = np.asarray(rv).ravel(), np.asarray(gv).ravel()
-    kkt = _kkt(_csc(jr), _csc(jg))
-    e = np.zeros((kkt.shape[0], nth))
-    e[nw - nth:nw] = np.eye(nth)
+    M, b, phi, c, g, cost, meas = gauss_newton_step(X, theta)
+    Md = M.copy()
+    Md[np.diag_indices(nx)] += DAMPING * max(float(np.abs(np.diag(M)).max()), 1.0)
     try:
-        cov = spla.splu(kkt).solve(e)[nw - nth:nw]
+        cov = np.linalg.inv(Md)[nx:, nx:]
         theta_std = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    except RuntimeError:
+    except np.linalg.LinAlgError:
         theta_std = np.full(nth, np.inf)
-    theta = w[-nth:]
+    rv = np.concatenate([r.ravel() for r, _, _ in meas])
+    gv = g.ravel()
+    start = 0
+    for m in measurements:
+        rows[m.name] = (start, m.std.size)
+        start += m.std.size * K
+    w = np.concatenate([X.ravel(), theta])
     lead = np.abs(D).argmax(axis=0)
     scale = D[lead, np.arange(nth)]
     n_meas = int(sum(mk.sum() for mk in masks.values()))
@@ -235,23 +286,11 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
         status=status, solve_time_s=time.perf_counter() - t0)
 
 
-#: Relative Levenberg damping of the states' block: directions that no reading sees (the
+#: Relative Levenberg damping of the first node's block: directions that no reading sees (the
 #: position and heading of a rolling robot without a position fix) stay at the guess instead
-#: of making the KKT matrix singular; far below the information of any measured direction.
+#: of making the normal matrix singular; far below the information of any measured direction.
 DAMPING = 1e-10
 
 
-def _kkt(jr: sp.csc_matrix, jg: sp.csc_matrix) -> sp.csc_matrix:
-    h = (jr.T @ jr).tocsc()
-    h = h + sp.diags(DAMPING * (h.diagonal().max() if h.nnz else 1.0) * np.ones(h.shape[0]))
-    return sp.bmat([[h, jg.T], [jg, None]], format="csc")
-
-
-def _csc(m) -> sp.csc_matrix:
-    """A CasADi sparse DM as a SciPy CSC matrix."""
-    if sp.issparse(m):
-        return m.tocsc()
-    dm = ca.DM(m)
-    sp_ = dm.sparsity()
-    return sp.csc_matrix((np.asarray(dm.nonzeros()), np.asarray(sp_.row()),
-                          np.asarray(sp_.colind())), shape=dm.shape)
+def _compiled(fn: ca.Function, compiled: bool) -> ca.Function:
+    return compile_function(fn, jacobian=False) if compiled else fn
