@@ -116,7 +116,7 @@ def _rk4(f, x, u, dt, p, substeps: int):
 def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
                    y: Mapping[str, np.ndarray], p_nominal, directions, names: Sequence[str],
                    x_guess, substeps: int = 1, max_iter: int = 30, tol: float = 1e-9,
-                   compiled: bool = True) -> FitResult:
+                   segment: int = 100, compiled: bool = True) -> FitResult:
     """Fit parameters to a logged run by multiple-shooting least squares.
 
     Parameters
@@ -135,6 +135,8 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
     x_guess : (K + 1, nx) initial guess of the states.
     substeps : RK4 sub-steps per sample interval.
     max_iter, tol : Gauss-Newton iterations, and the tolerance on the step and the defects.
+    segment : int
+        Nodes per condensed segment of the linear algebra (see the module docstring).
     compiled : compile the step's and the measurements' Jacobians to C.
 
     Returns
@@ -159,6 +161,8 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
     if xg.shape != (K + 1, nx):
         raise ValueError(f"x_guess must be ({K + 1}, {nx}), got {xg.shape}")
     nth = D.shape[1]
+    if isinstance(segment, bool) or not isinstance(segment, (int, np.integer)) or segment < 1:
+        raise ValueError(f"segment={segment!r} must be an integer >= 1")
 
     xs, us, dts, ps = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("dt"), \
         ca.SX.sym("p", p0.size)
@@ -183,7 +187,6 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
                         np.isfinite(yv) / m.std))
         masks[m.name] = np.isfinite(yv)
     dts_v = np.diff(t)
-    nz = nx + nth
 
     def evaluate(X, theta):
         """Defects and residuals with their Jacobian blocks, node by node."""
@@ -203,63 +206,94 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
             meas.append((r, hx, hp))
         return g, ax, ap, meas
 
-    def gauss_newton_step(X, theta):
-        """The step of the linearised problem, and the normal matrix in (dx0, dtheta).
+    bounds = list(range(0, K, segment)) + [K]
+    S = len(bounds) - 1
+    nzs = S * nx + nth  # the segments' first nodes, then the parameters
 
-        Multiple shooting condensed: the linearised defects ``dx_{k+1} = A_k dx_k + B_k
-        dtheta - g_k`` give every node's step as ``Phi_k (dx0, dtheta) + c_k``; the least
-        squares in the nx + n_fit unknowns is then small and dense. The same step as the
-        KKT system of the lifted problem, at a fraction of its cost.
+    def gauss_newton_step(X, theta):
+        """The linearised problem condensed segment by segment.
+
+        Within a segment the linearised defects ``dx_{k+1} = A_k dx_k + B_k dtheta - g_k``
+        give every node's step as ``Phi_k (dx_first, dtheta) + c_k``; the segments' first
+        nodes and the parameters are the unknowns, and the segments join by equality
+        constraints. Short segments keep ``Phi`` well conditioned on long logs (condensing
+        the whole log at once loses the sensitivities of unstable modes); the KKT matrix is
+        small and dense. The step is the lifted problem's Gauss-Newton step.
         """
         g, ax, ap, meas = evaluate(X, theta)
-        phi = np.zeros((K + 1, nx, nz))
+        phi = np.zeros((K + 1, nx, nzs))
         c = np.zeros((K + 1, nx))
-        phi[0, :, :nx] = np.eye(nx)
-        for k in range(K):
-            phi[k + 1] = ax[k] @ phi[k]
-            phi[k + 1, :, nx:] += ap[k]
-            c[k + 1] = ax[k] @ c[k] - g[k]
-        M = np.zeros((nz, nz))
-        b = np.zeros(nz)
+        cons_a, cons_b = [], []
+        for si in range(S):
+            a, e = bounds[si], bounds[si + 1]
+            phi[a] = 0.0
+            phi[a, :, si * nx:(si + 1) * nx] = np.eye(nx)
+            c[a] = 0.0
+            cols = np.r_[si * nx:(si + 1) * nx, S * nx:nzs]
+            for k in range(a, e):
+                nxt = ax[k] @ phi[k][:, cols]
+                nxt[:, nx:] += ap[k]
+                if k + 1 < e or si == S - 1:
+                    phi[k + 1] = 0.0
+                    phi[k + 1][:, cols] = nxt
+                    c[k + 1] = ax[k] @ c[k] - g[k]
+                else:  # the next segment's first node: a joining constraint instead
+                    row = np.zeros((nx, nzs))
+                    row[:, cols] = nxt
+                    row[:, (si + 1) * nx:(si + 2) * nx] -= np.eye(nx)
+                    cons_a.append(row)
+                    cons_b.append(-(ax[k] @ c[k] - g[k]))
+        M = np.zeros((nzs, nzs))
+        b = np.zeros(nzs)
         cost = 0.0
         for r, hx, hp in meas:
             jz = np.einsum("kyx,kxz->kyz", hx, phi[1:])
-            jz[:, :, nx:] += hp
+            jz[:, :, S * nx:] += hp
             const = r + np.einsum("kyx,kx->ky", hx, c[1:])
             M += np.einsum("kyz,kyw->zw", jz, jz)
             b += np.einsum("kyz,ky->z", jz, const)
             cost += float(np.sum(r * r))
-        return M, b, phi, c, g, cost, meas
+        C = np.array(cons_a).reshape(-1, nzs)
+        d = np.array(cons_b).reshape(-1)
+        return M, b, C, d, phi, c, g, cost, meas
+
+    def solve_kkt(M, b, C, d, rhs_extra=None):
+        Md = M.copy()
+        # Directions no reading sees (position and heading of a rolling robot without a
+        # position fix) stay where the guess has them instead of making M singular.
+        Md[np.diag_indices(S * nx)] += DAMPING * max(float(np.abs(np.diag(M)).max()), 1.0)
+        nc = C.shape[0]
+        kkt = np.block([[Md, C.T], [C, np.zeros((nc, nc))]])
+        if rhs_extra is not None:
+            return np.linalg.solve(kkt, rhs_extra)
+        return np.linalg.solve(kkt, np.concatenate([-b, d]))[:nzs]
 
     X = xg.copy()
     theta = np.zeros(nth)
     t0 = time.perf_counter()
     status, converged, it = "max_iter", False, 0
     for it in range(1, max_iter + 1):
-        M, b, phi, c, g, cost, _ = gauss_newton_step(X, theta)
-        Md = M.copy()
-        # Directions no reading sees (position and heading of a rolling robot without a
-        # position fix) stay where the guess has them instead of making M singular.
-        Md[np.diag_indices(nx)] += DAMPING * max(float(np.abs(np.diag(M)).max()), 1.0)
+        M, b, C, d, phi, c, g, cost, _ = gauss_newton_step(X, theta)
         try:
-            z = -np.linalg.solve(Md, b)
+            z = solve_kkt(M, b, C, d)
         except np.linalg.LinAlgError as exc:
             status = f"singular normal matrix ({exc}): the parameters are not identifiable " \
                 "from this log"
             break
         X = X + np.einsum("kxz,z->kx", phi, z) + c
-        theta = theta + z[nx:]
-        step_size = float(np.abs(z[nx:]).max())
+        theta = theta + z[S * nx:]
+        step_size = float(np.abs(z[S * nx:]).max())
         log.info("identification iteration %d: cost %.6g, max defect %.3g, parameter step "
                  "%.3g", it, 0.5 * cost, np.abs(g).max(), step_size)
         if step_size < tol and np.abs(g).max() < math.sqrt(tol):
             converged, status = True, "converged"
             break
-    M, b, phi, c, g, cost, meas = gauss_newton_step(X, theta)
-    Md = M.copy()
-    Md[np.diag_indices(nx)] += DAMPING * max(float(np.abs(np.diag(M)).max()), 1.0)
+    M, b, C, d, phi, c, g, cost, meas = gauss_newton_step(X, theta)
     try:
-        cov = np.linalg.inv(Md)[nx:, nx:]
+        n_all = nzs + C.shape[0]
+        e = np.zeros((n_all, nth))
+        e[S * nx:nzs] = np.eye(nth)
+        cov = solve_kkt(M, b, C, d, rhs_extra=e)[S * nx:nzs]
         theta_std = np.sqrt(np.maximum(np.diag(cov), 0.0))
     except np.linalg.LinAlgError:
         theta_std = np.full(nth, np.inf)
