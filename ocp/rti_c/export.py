@@ -17,6 +17,7 @@ import numpy as np
 
 from .build import MODEL_FLAGS, SOLVER_FLAGS, c_sources
 from .controller import CondensedRtiController
+from .model import ModelFunctions
 
 __all__ = ["ControllerExport", "export_controller"]
 
@@ -158,7 +159,6 @@ def export_controller(tracker, out_dir: str | Path, *, reference=None, x0=None,
     tr = tracker.controller.transcription
     controller = tracker.controller if isinstance(tracker.controller, CondensedRtiController) \
         else None
-    from .model import ModelFunctions  # the same Functions the controller compiles
     mf = controller.model if controller is not None else ModelFunctions(tr)
     opts = controller.options if controller is not None else None
     src = c_sources(mf, qp_tol=opts.qp_tol if opts else 1e-10,

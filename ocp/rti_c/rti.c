@@ -16,10 +16,16 @@
 #include <string.h>
 #include <time.h>
 
+/* Wall time for the breakdown in info[5..7]; define RTI_NO_TIMING where there is no POSIX
+ * clock. */
 static double rti_now(void) {
+#ifdef RTI_NO_TIMING
+  return 0.0;
+#else
   struct timespec ts;
   clock_gettime(CLOCK_MONOTONIC, &ts);
   return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+#endif
 }
 
 #define NX RTI_NX

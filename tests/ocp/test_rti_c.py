@@ -34,8 +34,8 @@ def di() -> CondensedRtiController:
     return CondensedRtiController(ocp.transcribe(_di()))
 
 
-def _reference_qp(H, g, lb, ub, A=None, lba=None, uba=None):
-    """OSQP to 1e-9 with its polishing (an equality-constrained solve on its active set).
+def _reference_qp(H, g, lb, ub, A=None, lba=None, uba=None, eps=1e-11):
+    """OSQP to ``eps`` with its polishing (an equality-constrained solve on its active set).
 
     Not qpOASES (it returned x > ub with n = 1 and an infinite lower bound) nor qrqp (it
     returned an infeasible point as a success on one of these QPs).
@@ -44,7 +44,7 @@ def _reference_qp(H, g, lb, ub, A=None, lba=None, uba=None):
     H = ca.DM(scipy.sparse.csc_matrix(np.triu(H) + np.triu(H, 1).T))  # OSQP wants it sparse
     A = ca.DM(scipy.sparse.csc_matrix(np.zeros((0, n)) if A is None else A))
     qp = ca.conic("ref", "osqp", {"h": H.sparsity(), "a": A.sparsity()},
-                  {"osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 200000,
+                  {"osqp": {"eps_abs": eps, "eps_rel": eps, "max_iter": 200000,
                             "polish": True, "verbose": False}})
     args = {"h": H, "g": g, "lbx": lb, "ubx": ub, "a": A}
     if A.size1():
@@ -158,7 +158,9 @@ def _check_loop_against_full_qps(c, refs_at, x0, steps, dt, osqp_at=()):
         dw = c.w - w0
         kkt = max(kkt, _kkt_violation(h, q, A, b, lbw, ubw, dw))
         if k in osqp_at:
-            worst = max(worst, np.max(np.abs(dw - _reference_qp(h, q, lbw, ubw, A, b, b))))
+            # 1e-11 is out of OSQP's reach on these (it gives up); 1e-9 polishes to ~1e-9
+            ref = _reference_qp(h, q, lbw, ubw, A, b, b, eps=1e-9)
+            worst = max(worst, np.max(np.abs(dw - ref)))
         x = np.asarray(tr.step(x, step.u, dt)[0]).ravel()
     return kkt, worst, active
 
@@ -200,6 +202,16 @@ def test_qp_iteration_cap__applies_the_shifted_plan_and_says_so():
     assert not step.success and step.fallback
     assert step.status == "QP iteration cap"
     np.testing.assert_array_equal(step.u, np.zeros(2))  # the initial plan's controls
+
+
+@pytest.mark.skipif(shutil.which("nm") is None, reason="needs nm")
+def test_library__calls_no_allocator(di):
+    """No allocation inside a step: the compiled library does not even link malloc & co."""
+    out = subprocess.run(["nm", "-D", "--undefined-only", str(di.library)], check=True,
+                         capture_output=True, text=True).stdout
+    used = {line.split()[-1].split("@")[0] for line in out.splitlines() if line.strip()}
+    assert "memcpy" in used  # the listing is what it should be
+    assert not used & {"malloc", "calloc", "realloc", "free", "alloca", "posix_memalign"}
 
 
 @pytest.mark.parametrize("extra, what", [
@@ -279,7 +291,10 @@ def test_exported_closed_loop__compiled_with_gcc_matches_python(robot_case, tmp_
     tracker, c, x0, path = robot_case
     steps = 50
     ex = export_controller(tracker, tmp_path, reference=path, x0=x0, steps=steps)
-    for cmd in ex.build:
+    # The model file at -O0 (4 s against 29 s at -O1): this checks the exported C, not its
+    # speed; the solver and main.c with the export's own flags.
+    model = ("gcc", "-c", "-O0", "rti_model.c", "-o", "rti_model.o")
+    for cmd in (model, *ex.build[1:]):
         subprocess.run(cmd, cwd=tmp_path, check=True, capture_output=True)
     out = subprocess.run(["./closed_loop", "scenario.txt"], cwd=tmp_path, check=True,
                          capture_output=True, text=True).stdout.split("\n")
