@@ -44,8 +44,9 @@ def add_identify(sub) -> None:
                         "excitation.csv and fit that")
     p.add_argument("--mismatch", type=number("--mismatch", above=-0.5, below=1.0),
                    default=0.0, metavar="F",
-                   help="with --excite: the simulated robot's masses and inertia off by F "
-                        "(0.1 = 10 %%), so the fit has something to find (default 0)")
+                   help="with --excite: the simulated robot's fitted parameters off by the "
+                        "factor 1 + F (0.1 = 10 %%), so the fit has something to find "
+                        "(default 0)")
     p.add_argument("--sensors", default="imu,encoders", metavar="LIST",
                    help="the sensors whose noise weights the fit (and that --excite logs): "
                         "imu,encoders[,position:HZ] (default imu,encoders)")
@@ -69,11 +70,10 @@ def run_identify(args) -> int:
         read_log,
         record_excitation,
     )
-    from .rolling.tracking import mismatched
-
     if (args.log is None) == (args.excite is None):
         raise CliError("give a LOG file or --excite SECONDS (one of them)")
     out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
     with inputs():
         params = RobotParams.preset(args.preset)
         robot = SphereRobot(params, "quaternion")
@@ -81,7 +81,7 @@ def run_identify(args) -> int:
         sensors = SensorSpec.parse(args.sensors)
         written = []
         if args.excite is not None:
-            plant = mismatched(params, args.mismatch) if args.mismatch else params
+            plant = _scaled(params, fit, args.mismatch)
             run, _truth = record_excitation(robot, ExcitationPlan(duration=args.excite),
                                             plant_params=plant, sensors=sensors,
                                             seed=args.seed)
@@ -113,6 +113,23 @@ def run_identify(args) -> int:
         print(f"error: the fit did not converge: {f.status}", file=sys.stderr)
         return 1
     return 0
+
+
+def _scaled(params, fit, factor: float):
+    """``params`` with the fitted parameters scaled by ``1 + factor``."""
+    changes = {}
+    inertia = list(params.shell_inertia)
+    for name in fit:
+        if name == "shell_inertia":
+            inertia = [v * (1 + factor) for v in inertia]
+        elif name.startswith("inertia_") and name[-2:] in ("xx", "yy", "zz"):
+            i = "xyz".index(name[-1])
+            inertia[i] *= 1 + factor
+        elif name in ("slope", "slope_heading"):
+            raise CliError(f"--excite simulates a flat floor; --fit {name} needs a log")
+        else:
+            changes[name] = getattr(params, name) * (1 + factor)
+    return params.replace(shell_inertia=inertia, **changes)
 
 
 def _true_value(name: str, params) -> float:

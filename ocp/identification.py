@@ -257,6 +257,12 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
         d = np.array(cons_b).reshape(-1)
         return M, b, C, d, phi, c, g, cost, meas
 
+    def merit(X, theta) -> float:
+        with np.errstate(all="ignore"):
+            g, _, _, meas = evaluate(X, theta)
+            return 0.5 * sum(float(np.sum(r * r)) for r, _, _ in meas) + PENALTY * float(
+                np.abs(g).sum())
+
     def solve_kkt(M, b, C, d, rhs_extra=None):
         Md = M.copy()
         # Directions no reading sees (position and heading of a rolling robot without a
@@ -280,14 +286,28 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
             status = f"singular normal matrix ({exc}): the parameters are not identifiable " \
                 "from this log"
             break
-        X = X + np.einsum("kxz,z->kx", phi, z) + c
-        theta = theta + z[S * nx:]
-        step_size = float(np.abs(z[S * nx:]).max())
-        log.info("identification iteration %d: cost %.6g, max defect %.3g, parameter step "
-                 "%.3g", it, 0.5 * cost, np.abs(g).max(), step_size)
-        if step_size < tol and np.abs(g).max() < math.sqrt(tol):
+        dX, dth = np.einsum("kxz,z->kx", phi, z) + c, z[S * nx:]
+        if float(np.abs(dth).max()) < tol and np.abs(g).max() < math.sqrt(tol):
+            X, theta = X + dX, theta + dth
             converged, status = True, "converged"
+            log.info("identification iteration %d: converged, cost %.6g", it, 0.5 * cost)
             break
+        # Backtracking on an exact-penalty merit: a full step far from the solution (a model
+        # that cannot fit the log) can diverge.
+        m0 = 0.5 * cost + PENALTY * float(np.abs(g).sum())
+        alpha = 1.0
+        for _ in range(12):
+            mt = merit(X + alpha * dX, theta + alpha * dth)
+            if np.isfinite(mt) and mt <= m0 * (1 + 1e-9):
+                break
+            alpha *= 0.5
+        else:
+            status = "no descent along the Gauss-Newton step (line search failed)"
+            break
+        X, theta = X + alpha * dX, theta + alpha * dth
+        step_size = float(np.abs(alpha * dth).max())
+        log.info("identification iteration %d: cost %.6g, max defect %.3g, parameter step "
+                 "%.3g (alpha %.3g)", it, 0.5 * cost, np.abs(g).max(), step_size, alpha)
     M, b, C, d, phi, c, g, cost, meas = gauss_newton_step(X, theta)
     try:
         n_all = nzs + C.shape[0]
@@ -324,6 +344,10 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
 #: position and heading of a rolling robot without a position fix) stay at the guess instead
 #: of making the normal matrix singular; far below the information of any measured direction.
 DAMPING = 1e-10
+#: Weight of the defects' l1 norm in the line search's merit (exact when above the largest
+#: multiplier; the residuals are normalised, so the multipliers are of the order of the
+#: information per unit of state error).
+PENALTY = 1e6
 
 
 def _compiled(fn: ca.Function, compiled: bool) -> ca.Function:

@@ -80,3 +80,107 @@ def test_fit__bad_inputs_raise_value_errors():
         fit_parameters(model, [_measure_q()], t=t, **{**kw, "y": {}})
     with pytest.raises(ValueError, match="directions"):
         fit_parameters(model, [_measure_q()], t=t, **{**kw, "directions": np.eye(3)})
+
+
+# -- the robot -------------------------------------------------------------------------------
+
+from sphererobot import RobotParams, SphereRobot  # noqa: E402
+
+from ocp.rolling.identification import (  # noqa: E402
+    ExcitationPlan,
+    RunLog,
+    identify,
+    read_log,
+    record_excitation,
+)
+
+_PARAMS_API = SphereRobot(RobotParams.paper(), "quaternion").f.n_in() == 3
+needs_params = pytest.mark.skipif(not _PARAMS_API,
+                                  reason="needs the model's parameters as an input")
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return SphereRobot(RobotParams.paper(), "quaternion")
+
+
+@needs_params
+def test_identify__recovers_moving_mass_and_shell_inertia_from_an_excitation_run(robot):
+    p = robot.params
+    true = p.replace(moving_mass=p.moving_mass * 1.08,
+                     shell_inertia=[v * 0.93 for v in p.shell_inertia])
+    run, truth = record_excitation(robot, ExcitationPlan(duration=4.0), plant_params=true,
+                                   seed=3)
+    assert truth["impacts"] == 0
+    res = identify(robot, run, fit=("moving_mass", "shell_inertia"))
+    f = res.fit
+    assert f.converged, f.status
+    err = f.estimate - [true.moving_mass, true.shell_inertia[0]]
+    assert np.all(np.abs(err) < 3 * f.std)  # the standard deviations cover the error
+    assert np.all(np.abs(err) < 1e-3 * np.array([true.moving_mass, true.shell_inertia[0]]))
+    assert f.residual_rms == pytest.approx(1.0, abs=0.1)  # the sensor noise, as stated
+    np.testing.assert_allclose(res.gyro_bias, truth["bias"].mean(axis=0), atol=2e-3)
+
+
+def _small_log():
+    t = np.arange(5) * 0.01
+    return RunLog(t=t, tau=np.zeros((5, 4)), signals={
+        "gyro": np.zeros((5, 3)), "encoders": np.full((5, 4), 0.4),
+        "position": np.where(np.arange(5)[:, None] % 2 == 0, 0.0, np.nan) * np.ones((5, 2))})
+
+
+def test_log__round_trips_through_csv_with_empty_cells_for_missing_fixes(tmp_path):
+    log = _small_log()
+    back = read_log(log.save_csv(tmp_path / "log.csv"))
+    np.testing.assert_array_equal(back.t, log.t)
+    assert set(back.signals) == {"gyro", "encoders", "position"}
+    np.testing.assert_array_equal(np.isnan(back.signals["position"]),
+                                  np.isnan(log.signals["position"]))
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda rows: [r[:3] + r[4:] for r in rows], "lacks the column\\(s\\) tau3"),
+    (lambda rows: [rows[0], rows[1], [rows[2][0], "nan", *rows[2][2:]], *rows[3:]],
+     "row 3 column 'tau1' is 'nan'"),
+    (lambda rows: [rows[0], rows[2], rows[1], *rows[3:]], "time is not increasing"),
+    (lambda rows: [rows[0], rows[1], [rows[2][0], "x", *rows[2][2:]], *rows[3:]],
+     "'x' is not a number"),
+])
+def test_bad_logs__are_one_line_errors(tmp_path, edit, message):
+    import csv
+
+    path = _small_log().save_csv(tmp_path / "log.csv")
+    rows = list(csv.reader(path.open()))
+    with path.open("w", newline="") as fh:
+        csv.writer(fh).writerows(edit(rows))
+    with pytest.raises(ValueError, match=message) as info:
+        read_log(path)
+    assert "\n" not in str(info.value)
+
+
+def test_cli__a_bad_log_exits_2_with_one_line(tmp_path, capsys):
+    from ocp.cli_identify import add_identify
+    from sphererobot.cli import run
+
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,tau1,tau2,tau4\n0,0,0,0\n")
+    code = run(["identify", str(bad), "--out", str(tmp_path / "o")], extra=[add_identify])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "tau3" in err[0]
+
+
+@needs_params
+def test_cli__fits_an_excitation_run_and_writes_its_files(tmp_path, capsys):
+    import json
+
+    from ocp.cli_identify import add_identify
+    from sphererobot.cli import run
+
+    out = tmp_path / "id"
+    code = run(["identify", "--excite", "3", "--mismatch", "0.05", "--fit", "moving_mass",
+                "--out", str(out)], extra=[add_identify])
+    assert code == 0
+    data = json.loads((out / "identify.json").read_text())
+    est = data["parameters"]["moving_mass"]
+    assert abs(est["estimate"] - data["truth"]["moving_mass"]) < 3 * est["std"] + 1e-9
+    assert (out / "identify.png").stat().st_size > 0 and (out / "excitation.csv").exists()
