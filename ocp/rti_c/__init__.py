@@ -8,7 +8,8 @@ expansion of the states are hand-written (``rti.c``, fixed sizes, no allocation)
 """
 
 from .controller import STATUS, CondensedRtiController, CondensedRtiOptions
+from .export import ControllerExport, export_controller
 from .model import ModelFunctions, supported
 
-__all__ = ["STATUS", "CondensedRtiController", "CondensedRtiOptions", "ModelFunctions",
-           "supported"]
+__all__ = ["STATUS", "CondensedRtiController", "CondensedRtiOptions", "ControllerExport",
+           "ModelFunctions", "export_controller", "supported"]
