@@ -81,7 +81,8 @@ class _Fast:
             self._buf.set_res(i, memoryview(o))
 
     def __call__(self, *args) -> list[np.ndarray]:
-        keep = [np.ascontiguousarray(a, dtype=float).ravel() for a in args]
+        # Column-major, as CasADi stores matrices (a copy only for 2-D arguments).
+        keep = [np.asarray(a, dtype=float).ravel(order="F") for a in args]
         for i, a in enumerate(keep):
             self._buf.set_arg(i, memoryview(a))
         self._eval()
@@ -133,6 +134,15 @@ class EstimationModel:
     def diff(self, x1, x0) -> np.ndarray:
         """``minus(x1, x0)`` as a numpy vector."""
         return self._minus(x1, x0)[0]  # type: ignore[attr-defined]
+
+    def mapped(self, n: int):
+        """``linearize``, ``observe`` and ``minus`` mapped over ``n`` nodes, ``plus`` over
+        ``n + 1`` (fast evaluators, built once per ``n``)."""
+        cache = self.__dict__.setdefault("_maps", {})
+        if n not in cache:
+            cache[n] = (_Fast(self.linearize.map(n)), _Fast(self.observe.map(n)),
+                        _Fast(self.minus.map(n)), _Fast(self.plus.map(n + 1)))
+        return cache[n]
 
     def select(self, names: Sequence[str]) -> np.ndarray:
         """Row indices of the named measurements in the stacked outputs."""
@@ -450,42 +460,49 @@ class MovingHorizonEstimator:
         """Gauss-Newton on the window; returns the estimate at the newest node."""
         m, D = self.model, self.model.ndx
         n = len(self._xs)
+        if n < 2:
+            return self._xs[-1]
+        lin, obs, minus, plus = m.mapped(n - 1)
+        ny = m.std.size
+        U = np.array(self._us).T
+        dts = np.array(self._dts)[None, :]
+        # Readings stacked with a mask (zero weight where a sensor took no sample).
+        Y = np.zeros((n - 1, ny))
+        W = np.zeros((n - 1, ny))
+        for k, y in enumerate(self._ys):
+            for name, v in y.items():
+                sl = m.rows[name]
+                Y[k, sl] = v
+                W[k, sl] = self._w[sl]
+        WQ = np.array([self._wq(dt) for dt in self._dts])
         for _ in range(self.iterations):
-            # The normal equations' diagonal blocks, the blocks right of them, the gradient.
-            diag = [np.zeros((D, D)) for _ in range(n)]
-            upper = [np.zeros((D, D)) for _ in range(n - 1)]
-            grad = [np.zeros(D) for _ in range(n)]
+            X = np.array(self._xs)
+            xf, a = lin(X[:-1].T, U, dts)
+            A = a.reshape(D, n - 1, D).transpose(1, 0, 2)
+            E = minus(X[1:].T, xf)[0].T.reshape(n - 1, D)
+            yh, h = obs(X[1:].T, U)
+            H = h.reshape(ny, n - 1, D).transpose(1, 0, 2)
+            R = yh.reshape(ny, n - 1).T - Y
+            WA = WQ @ A
+            WH = H * W[:, :, None]
             prior = self._arrival
             w0 = np.linalg.inv(prior.P)
             r0 = m.diff(self._xs[0], prior.x)
+            diag = np.zeros((n, D, D))
+            grad = np.zeros((n, D))
             diag[0] += w0
             grad[0] += w0 @ r0
-            cost = r0 @ w0 @ r0
-            for k in range(n - 1):
-                u, dt = self._us[k], self._dts[k]
-                xf, a = m.step(self._xs[k], u, dt)
-                e = m.diff(self._xs[k + 1], xf)
-                wq = self._wq(dt)
-                wa = wq @ a
-                diag[k] += a.T @ wa
-                upper[k] -= wa.T
-                diag[k + 1] += wq
-                grad[k] -= wa.T @ e
-                grad[k + 1] += wq @ e
-                cost += e @ wq @ e
-                y = self._ys[k]
-                if y:
-                    idx = m.select(list(y))
-                    yv = np.concatenate([y[nm] for nm in y])
-                    yh, h = m.measure(self._xs[k + 1], u)
-                    h = h[idx]
-                    res = yh[idx] - yv
-                    wr = self._w[idx]
-                    diag[k + 1] += (h.T * wr) @ h
-                    grad[k + 1] += h.T @ (wr * res)
-                    cost += res @ (wr * res)
-            step, self._last_cov = _solve_block_tridiagonal(diag, upper, [-g for g in grad])
-            self._xs = [m.add(self._xs[k], step[k]) for k in range(n)]
+            diag[:-1] += A.transpose(0, 2, 1) @ WA
+            diag[1:] += WQ + H.transpose(0, 2, 1) @ WH
+            upper = -WA.transpose(0, 2, 1)
+            grad[:-1] -= np.einsum("kji,kj->ki", WA, E)
+            grad[1:] += np.einsum("kij,kj->ki", WQ, E) + np.einsum("kyi,ky->ki", WH, R)
+            cost = r0 @ w0 @ r0 + np.einsum("ki,kij,kj->", E, WQ, E) + np.sum(W * R * R)
+            step, self._last_cov = _solve_block_tridiagonal(list(diag), list(upper),
+                                                            list(-grad))
+            new = plus(X.T, np.array(step).T)[0]
+            new = new.reshape(m.nx, n) if new.ndim == 2 else new.reshape(n, m.nx).T
+            self._xs = [new[:, k].copy() for k in range(n)]
             self.cost = 0.5 * float(cost)
         return self._xs[-1]
 
