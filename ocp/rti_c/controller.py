@@ -86,6 +86,10 @@ class CondensedRtiController:
                                      solver_flags=o.solver_flags)
         lib = self._lib = ctypes.CDLL(str(self.library))
         lib.rti_work_size.restype = ctypes.c_size_t
+        lib.rti_init.restype = None
+        lib.rti_init.argtypes = [ctypes.c_void_p]
+        lib.rti_set_bounds.restype = ctypes.c_int
+        lib.rti_set_bounds.argtypes = [ctypes.c_void_p, _D, _D]
         lib.rti_step.restype = ctypes.c_int
         lib.rti_step.argtypes = [_D, _D, _D, ctypes.c_int, _D, _D, _D, ctypes.c_void_p]
         lib.rti_condense.restype = ctypes.c_int
@@ -104,6 +108,8 @@ class CondensedRtiController:
         self._args = [a.ctypes.data_as(_D) for a in
                       (self._x, self._refs, self._params, self._w, self._u, self._info)]
         self._work_ptr = self._work.ctypes.data_as(ctypes.c_void_p)
+        lib.rti_init(self._work_ptr)
+        self._lbu, self._ubu = mf.lbu.copy(), mf.ubu.copy()
         self._started = False  # False: no iterate yet; then whether to shift before a step
         self._have_w = False
         self.last_info = self._info.copy()
@@ -160,6 +166,30 @@ class CondensedRtiController:
         self._lib.rti_qp(m, *(a.ctypes.data_as(_D) for a in (H, g, lb, ub, x, info)),
                          self.options.qp_tol, self.options.qp_iter_max, self._work_ptr)
         return x, info
+
+    @property
+    def control_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The control bounds ``(lbu, ubu)`` in force (copies)."""
+        return self._lbu.copy(), self._ubu.copy()
+
+    def set_control_bounds(self, lbu, ubu) -> None:
+        """Change the control bounds for the following steps (no rebuild).
+
+        Parameters
+        ----------
+        lbu, ubu : array_like (nu)
+            Lower and upper bounds in the controls' units; +-inf for none; lbu <= ubu.
+        """
+        nu = self.model.nu
+        lo, hi = (np.array(np.broadcast_to(np.asarray(v, dtype=float), (nu,)))
+                  for v in (lbu, ubu))
+        if np.isnan(lo).any() or np.isnan(hi).any() or np.any(lo > hi):
+            raise ValueError(f"control bounds lbu={lo.tolist()}, ubu={hi.tolist()} are not "
+                             "allowed; need lbu <= ubu, no NaN")
+        if self._lib.rti_set_bounds(self._work_ptr, lo.ctypes.data_as(_D),
+                                    hi.ctypes.data_as(_D)):
+            raise ValueError(f"control bounds lbu={lo.tolist()}, ubu={hi.tolist()} refused")
+        self._lbu, self._ubu = lo, hi
 
     # -- the controller interface ------------------------------------------------------------
     def reset(self, guess: OcpResult | np.ndarray | None = None) -> None:

@@ -8,8 +8,10 @@
  * active-set method, and expand the states by the linear model. All storage is in the
  * caller's work buffer (a struct of fixed-size arrays); nothing is allocated.
  *
- * The sizes RTI_N, RTI_NX, RTI_NU, RTI_NR, RTI_NP, the bounds rti_lbu/rti_ubu and the
- * CasADi work sizes come from the configuration block written in front of this file.
+ * The sizes RTI_N, RTI_NX, RTI_NU, RTI_NR, RTI_NP, the default control bounds
+ * rti_lbu/rti_ubu and the CasADi work sizes come from the configuration block written in
+ * front of this file. A work buffer is set up once by rti_init (the default bounds), and
+ * rti_set_bounds changes the control bounds between steps.
  * Matrices are column-major, as CasADi writes them.
  */
 #include <math.h>
@@ -55,11 +57,31 @@ typedef struct {
   double v[NV], t[NV], xs[NV], p[NV], nu[NV], rhs[NV], r[NV];
   int slot[NV], side[NV];
   /* CasADi */
+  double lbu[NU], ubu[NU];  /* the control bounds in force */
   double cw[RTI_SZ_W];
   rti_int ciw[RTI_SZ_IW + 1];
 } rti_work;
 
 size_t rti_work_size(void) { return sizeof(rti_work); }
+
+/* Set up a work buffer of rti_work_size() bytes: zeros and the default control bounds. */
+void rti_init(void* work) {
+  rti_work* ws = (rti_work*)work;
+  memset(ws, 0, sizeof *ws);
+  memcpy(ws->lbu, rti_lbu, sizeof ws->lbu);
+  memcpy(ws->ubu, rti_ubu, sizeof ws->ubu);
+}
+
+/* Control bounds for the following steps; returns 1 (and changes nothing) unless
+ * lbu <= ubu everywhere. */
+int rti_set_bounds(void* work, const double* lbu, const double* ubu) {
+  rti_work* ws = (rti_work*)work;
+  for (int i = 0; i < NU; ++i)
+    if (!(lbu[i] <= ubu[i])) return 1;
+  memcpy(ws->lbu, lbu, sizeof ws->lbu);
+  memcpy(ws->ubu, ubu, sizeof ws->ubu);
+  return 0;
+}
 
 /* ---- small dense kernels (column-major, sizes known to the compiler where it pays) ---- */
 
@@ -344,8 +366,8 @@ static int linearise(const double* w, const double* refs, const double* params,
     res[4] = ws->s[k];
     if (rti_stage_cost(arg, res, ws->ciw, ws->cw, 0)) return 3;
     for (int i = 0; i < NU; ++i) {
-      ws->lb[k * NU + i] = rti_lbu[i] - uk[i];
-      ws->ub[k * NU + i] = rti_ubu[i] - uk[i];
+      ws->lb[k * NU + i] = ws->lbu[i] - uk[i];
+      ws->ub[k * NU + i] = ws->ubu[i] - uk[i];
     }
   }
   arg[0] = w + NN * NS; arg[1] = refs_at(refs, NN); arg[2] = params;
@@ -451,7 +473,7 @@ void rti_shift(double* w) {
  *   u_out (NU): the control to apply (the shifted plan's on failure);
  *   info (8): [status, QP iterations, QP KKT residual, active bounds, max |dw|, and the
  *     seconds spent linearising, condensing and in the QP];
- *   work: rti_work_size() bytes.
+ *   work: rti_work_size() bytes, set up by rti_init.
  * Returns the status: 0 solved, 1 QP iteration cap, 2 QP not convex, 3 model evaluation
  * failed, 4 not finite. */
 int rti_step(const double* x_meas, const double* refs, const double* params, int shift,

@@ -19,11 +19,11 @@ from ocp.rti_c import CondensedRtiController, CondensedRtiOptions
 DT, N, U_MAX = 0.1, 40, 2.0
 
 
-def _di(dim: int = 2, **extra) -> ocp.Problem:
+def _di(dim: int = 2, u_max: float = U_MAX, **extra) -> ocp.Problem:
     """Two axes, so that N * nu = 80 as in the robot's QP."""
     return ocp.Problem(
-        model=ocp.DoubleIntegrator(dim=dim), horizon=N * DT, intervals=N, lbu=[-U_MAX] * dim,
-        ubu=[U_MAX] * dim, n_ref=2 * dim,
+        model=ocp.DoubleIntegrator(dim=dim), horizon=N * DT, intervals=N, lbu=[-u_max] * dim,
+        ubu=[u_max] * dim, n_ref=2 * dim,
         stage_residual=lambda x, u, r: ca.vertcat(10 * (x[:dim] - r[:dim]),
                                                   x[dim:] - r[dim:], 0.1 * u),
         terminal_residual=lambda x, r: 10 * (x - r), **extra)
@@ -202,6 +202,26 @@ def test_qp_iteration_cap__applies_the_shifted_plan_and_says_so():
     assert not step.success and step.fallback
     assert step.status == "QP iteration cap"
     np.testing.assert_array_equal(step.u, np.zeros(2))  # the initial plan's controls
+
+
+def test_control_bounds__set_at_run_time_act_as_built_in_ones(di):
+    built = CondensedRtiController(ocp.transcribe(_di(u_max=1.0)))
+    di.set_control_bounds([-1.0, -1.0], [1.0, 1.0])
+    try:
+        for c in (di, built):
+            c.reset()
+        x_a = x_b = np.zeros(4)
+        for k in range(30):
+            a, b = di.step(x_a, _step_reference(k)), built.step(x_b, _step_reference(k))
+            np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)
+            x_a = np.asarray(di.transcription.step(x_a, a.u, DT)[0]).ravel()
+            x_b = np.asarray(built.transcription.step(x_b, b.u, DT)[0]).ravel()
+        assert np.max(np.abs(a.u)) <= 1.0
+        with pytest.raises(ValueError, match="lbu <= ubu"):
+            di.set_control_bounds([1.0, 0.0], [0.0, 0.0])
+    finally:
+        di.set_control_bounds([-U_MAX] * 2, [U_MAX] * 2)
+    np.testing.assert_array_equal(di.control_bounds[1], [U_MAX] * 2)
 
 
 @pytest.mark.skipif(shutil.which("nm") is None, reason="needs nm")
