@@ -16,6 +16,7 @@ if matplotlib.get_backend().lower() not in ("agg", "module://matplotlib_inline.b
     matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 __all__ = ["OUTCOME_COLOURS", "error_histograms", "feasibility_map"]
 
@@ -43,7 +44,10 @@ def error_histograms(table, *, max_error_m: float | None = None, path: str | Pat
                               ("RMS tracking error [mm]", "largest tracking error [mm]")):
         values = 1e3 * _column(ran, col) if len(ran) else np.zeros(0)
         finite = values[np.isfinite(values)]
-        edges = np.histogram_bin_edges(finite if finite.size else [0.0, 1.0], bins=bins)
+        span = finite if finite.size else np.array([0.0, 1.0])
+        if col == "max_error_m" and max_error_m is not None:
+            span = np.append(span, 1e3 * max_error_m)  # the limit stays inside the axis
+        edges = np.histogram_bin_edges(span, bins=bins, range=(0.0, 1.05 * float(span.max())))
         groups = [1e3 * _column(ran[ran["status"] == s], col) for s in ("ok", "failed")]
         ax.hist(groups, bins=edges, stacked=True, color=["tab:blue", "tab:red"],
                 label=["passed", "failed"])
@@ -51,6 +55,7 @@ def error_histograms(table, *, max_error_m: float | None = None, path: str | Pat
             ax.axvline(1e3 * max_error_m, color="k", ls="--", lw=1, label="failure limit")
         ax.set_xlabel(label)
         ax.set_ylabel("cases")
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     axes[1].legend(frameon=False)
     other = int(np.sum(~table["status"].isin(["ok", "failed"])))
     failed = int(np.sum(table["status"] == "failed"))
@@ -89,8 +94,8 @@ def feasibility_map(table, x: str, y: str, *, path: str | Path | None = None):
         if bad and not n:
             ax.scatter([a], [b], marker="x", color=OUTCOME_COLOURS["error"], s=80)
     fig.colorbar(sc, ax=ax, label="feasible share")
-    ax.set_xlabel(x)
-    ax.set_ylabel(y)
+    ax.set_xlabel(x.removeprefix("p_"))  # a design parameter's column is p_<name>
+    ax.set_ylabel(y.removeprefix("p_"))
     total = {o: int(np.sum(outcome == o)) for o in OUTCOME_COLOURS if np.any(outcome == o)}
     ax.set_title(", ".join(f"{v} {k.replace('_', ' ')}" for k, v in total.items()), fontsize=9)
     if path is not None:
