@@ -96,6 +96,17 @@ def test_design__feasible_and_infeasible_are_told_apart_and_plans_match_direct_o
     assert ok["objective"] == pytest.approx(direct.result.cost, rel=1e-5)
 
 
+def test_design__on_a_slope_plans_replay_on_the_slope():
+    pytest.importorskip("sphererobot.floor")
+    result = design_sweep(grid={"moving_mass": [0.25]}, targets=[(1.0, 0.0)],
+                          slopes=[0.0, 3.0], serial=True)
+    flat, slope = result.table.iloc[0], result.table.iloc[1]
+    assert (flat["outcome"], slope["outcome"]) == ("feasible", "feasible")
+    assert slope["replay_miss_m"] < 1e-3  # replayed on the same inclined floor
+    # Holding still on the incline at both ends costs torque that the flat roll does not need.
+    assert slope["objective"] > flat["objective"]
+
+
 def test_design_cases__grid_and_sample_and_bad_names():
     grid = design_cases(grid={"moving_mass": [0.2, 0.3], "radius": [1.0]},
                         targets=[(1, 0), (2, 0)], horizons=[3, 4])
