@@ -75,13 +75,35 @@ def print_table(rows: dict) -> None:
         print(f"{label:34s}" + "".join(f"{v:16.3f}" for v in vals))
 
 
-def run_identification() -> None:
-    try:
-        from ocp.rolling.identification import benchmark_identification
-    except ImportError:
-        print("  (identification not available)")
+def run_identification(duration: float = 20.0) -> None:
+    """Moving mass +8 %, inertia -7 % against the nominal model; the fit starts nominal."""
+    from ocp.rolling.identification import ExcitationPlan, identify, record_excitation
+
+    robot = SphereRobot(RobotParams.paper(), "quaternion")
+    if robot.f.n_in() < 3:
+        print("  (needs the model's parameters as an input)")
         return
-    benchmark_identification()
+    p = robot.params
+    true = p.replace(moving_mass=p.moving_mass * 1.08,
+                     shell_inertia=[v * 0.93 for v in p.shell_inertia])
+    t0 = time.perf_counter()
+    run, truth = record_excitation(robot, ExcitationPlan(duration=duration), plant_params=true,
+                                   seed=1)
+    t1 = time.perf_counter()
+    res = identify(robot, run, fit=("moving_mass", "shell_inertia"))
+    t2 = time.perf_counter()
+    f = res.fit
+    print(f"  logged {run.t.size} samples in {t1 - t0:.1f} s ({truth['impacts']} end-stop "
+          f"impacts); fitted in {t2 - t1:.1f} s ({f.iterations} iterations, {f.status}), "
+          f"residual RMS {f.residual_rms:.3f}")
+    print(f"  {'parameter':16s}{'start':>12s}{'truth':>12s}{'estimate':>14s}{'std':>12s}"
+          f"{'error %':>12s}{'error/std':>12s}")
+    for name, value in (("moving_mass", true.moving_mass),
+                        ("shell_inertia", true.shell_inertia[0])):
+        i = f.names.index(name)
+        e, s_, s0 = f.estimate[i], f.std[i], f.initial[i]
+        print(f"  {name:16s}{s0:12.6g}{value:12.6g}{e:14.8g}{s_:12.3g}"
+              f"{100 * (e - value) / value:12.5f}{(e - value) / s_:12.2f}")
 
 
 def main() -> None:

@@ -317,7 +317,8 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
                     sensors: SensorSpec | None = None, tuning: EstimatorTuning | None = None,
                     robot_estimator: RobotEstimator | None = None,
                     plant_params: RobotParams | None = None, x0: np.ndarray | None = None,
-                    plant_tol: float = 1e-10, seed: int = 0,
+                    push: tuple[float, float, float] | None = None,
+                    push_duration: float = 0.1, plant_tol: float = 1e-10, seed: int = 0,
                     progress: bool | None = None) -> EstimatedTrackingResult:
     """Track ``reference`` with MPC on estimated states: plant -> sensors -> estimator -> MPC.
 
@@ -342,6 +343,9 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
     plant_params : RobotParams, optional
         The plant's parameters (default the predictor's).
     x0 : the start (default at rest at the origin); the estimate starts there too.
+    push : (t, F_x, F_y), optional
+        A horizontal push on the centre [s, N, N] lasting ``push_duration`` seconds (the
+        estimator's model does not know it; the accelerometer feels it).
     plant_tol : cvodes tolerance of the plant.
     seed : seed of the sensors' noise and bias.
     progress : show a progress bar (default: on a terminal).
@@ -362,6 +366,7 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
     plant_params = plant_params or robot.params
     plant_robot = SphereRobot(plant_params, "quaternion")
     plant = Plant(plant_robot, tol=plant_tol)
+    pushed = plant_robot.pushed()
     sim = Sensors(plant_robot, sensors, seed=seed)
     x0 = rest_state(robot, rail_range=tracker.rail_range) if x0 is None else np.asarray(x0)
     filt = est_model.make("ekf" if estimator == "truth" else estimator, x0)
@@ -373,8 +378,11 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
 
     def plant_step(x, u, t, dt):
         for j in range(n_sub):
-            x = plant.step(x, u, h)
-            xdot = np.asarray(plant_robot.f(x, u), dtype=float).ravel()
+            ts = t + j * h
+            force = (push[1], push[2]) if push is not None and \
+                push[0] <= ts < push[0] + push_duration else (0.0, 0.0)
+            x = plant.step(x, u, h, force)
+            xdot = np.asarray(pushed(x, u, force), dtype=float).ravel()
             buffer.append((u, est_model.readings(sim.sample(t + (j + 1) * h, x, xdot))))
         return x
 
@@ -421,7 +429,8 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
         settings={"rate_hz": 1.0 / spec.dt, "horizon": spec.intervals,
                   "substeps": spec.substeps, "duration_s": duration,
                   "rail_range": list(tracker.rail_range), "torque_limit": tl,
-                  "estimator": estimator, "sensor_rate_hz": sensors.rate_hz,
+                  "noise_m": 0.0, "push": push, "estimator": estimator,
+                  "sensor_rate_hz": sensors.rate_hz,
                   "position_rate_hz": sensors.position_rate_hz})
     errors = estimation_errors(robot, loop.x[:K], x_est) if K else {
         k: np.zeros(0) for k in ("orientation_error_rad", "position_error_m",
