@@ -3,7 +3,8 @@
 Run: ``python benchmarks/dynamics.py``. Prints, for each orientation form, the SX instruction
 counts of ``f``, its Jacobian and the Hessian of a scalar of its output (and the same for the
 RK4 step ``F``), the median time of one evaluation of each, and the time to simulate the
-paper's Figure 4 case (10 s, cvodes at 1e-12).
+paper's Figure 4 case (10 s, cvodes at 1e-12). The parameters are inputs (symbols), as in the
+compiled model.
 """
 
 from __future__ import annotations
@@ -29,10 +30,14 @@ def median_time(fn, *args, repeat: int = 2000) -> float:
 
 
 def derivative_functions(fn: ca.Function, nx: int, nu: int):
-    """Jacobian of ``fn`` wrt (x, u) and the Hessian of ``lam . fn(x, u)``."""
+    """Jacobian of ``fn`` wrt (x, u) and the Hessian of ``lam . fn(x, u, p)``.
+
+    The parameters ``p`` stay symbols, as in the compiled model that serves every design.
+    """
     x = ca.SX.sym("x", nx)
     u = ca.SX.sym("u", nu)
-    args = [x, u] + ([ca.SX.sym("dt")] if fn.n_in() == 3 else [])
+    p = ca.SX.sym("p", fn.numel_in(fn.n_in() - 1))
+    args = [x, u] + ([ca.SX.sym("dt")] if fn.n_in() == 4 else []) + [p]
     out = fn(*args)
     lam = ca.SX.sym("lam", out.numel())
     z = ca.vertcat(x, u)
@@ -52,7 +57,7 @@ def main() -> None:
         u0 = rng.normal(size=4)
         for name, fn in (("f", robot.f), ("F (RK4x2)", robot.F)):
             jac, hess = derivative_functions(fn, robot.nx, robot.nu)
-            args = [x0, u0] + ([0.1] if fn.n_in() == 3 else [])
+            args = [x0, u0] + ([0.1] if fn.n_in() == 4 else []) + [robot.p_default]
             lam = rng.normal(size=robot.nx)
             print(f"{orientation:<11} {name:<8} {fn.n_instructions():>9} "
                   f"{jac.n_instructions():>9} {hess.n_instructions():>9} "

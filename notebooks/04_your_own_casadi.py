@@ -47,16 +47,30 @@ print("end:", sol.value(X[[ix, iy], N]).round(6), "cost:", round(sol.value(opti.
 assert abs(sol.value(X[ix, N]) - 0.5) < 1e-6
 
 # %% [markdown]
+# ## The parameters are an input
+# Every Function's last input is the parameter vector `p` (`robot.param_names`); left out, it is
+# the robot's own (`robot.p_default`). So one Function, and one compiled library, serves every
+# design: here a robot with heavier masses through the same `F`.
+
+# %%
+print(robot.param_names)
+heavier = SphereRobot(RobotParams.paper().replace(moving_mass=0.4), "quaternion")
+x = robot.state_from_rotation(np.eye(3), d=[0.3, 0.5, 0.6, 0.4], omega_body=[0.1, -0.2, 0.05])
+via_p = np.array(robot.F(x, [1, 0, -1, 0.5], 0.05, heavier.p_default))
+assert np.allclose(via_p, np.array(heavier.F(x, [1, 0, -1, 0.5], 0.05)), rtol=0, atol=1e-14)
+assert not np.allclose(via_p, np.array(robot.F(x, [1, 0, -1, 0.5], 0.05)))
+
+# %% [markdown]
 # ## Save and load the Functions
+# A saved Function is a plain `casadi.Function`: pass `p` explicitly.
 
 # %%
 folder = tempfile.mkdtemp()
 path = os.path.join(folder, "F.casadi")
 robot.F.save(path)
 F2 = ca.Function.load(path)
-x = robot.state_from_rotation(np.eye(3), d=[0.3, 0.5, 0.6, 0.4], omega_body=[0.1, -0.2, 0.05])
-print(np.abs(np.array(F2(x, [1, 0, -1, 0.5], 0.05)) - np.array(robot.F(x, [1, 0, -1, 0.5], 0.05))).max())
-assert np.allclose(np.array(F2(x, [1, 0, -1, 0.5], 0.05)), np.array(robot.F(x, [1, 0, -1, 0.5], 0.05)), atol=0)
+print(np.abs(np.array(F2(x, [1, 0, -1, 0.5], 0.05, robot.p_default)) - np.array(robot.F(x, [1, 0, -1, 0.5], 0.05))).max())
+assert np.allclose(np.array(F2(x, [1, 0, -1, 0.5], 0.05, robot.p_default)), np.array(robot.F(x, [1, 0, -1, 0.5], 0.05)), atol=0)
 
 # %% [markdown]
 # ## C code

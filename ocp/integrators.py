@@ -1,9 +1,10 @@
 """Discrete steps ``x0, u, p -> xf`` built once from a continuous model ``f(x, u) -> xdot``.
 
 The step is named like ``casadi.integrator`` so the two are interchangeable: inputs ``x0``
-(state), ``u`` (control, held constant) and ``p`` (the step length dt in s), outputs ``xf`` (the
-state after dt) and ``xs`` (the nx x (substeps - 1) states at the ends of the inner sub-steps,
-time-ordered, used to bound the state between shooting nodes).
+(state), ``u`` (control, held constant), ``p`` (the step length dt in s) and ``theta`` (the
+model's parameters, empty for a model ``f(x, u)``), outputs ``xf`` (the state after dt) and
+``xs`` (the nx x (substeps - 1) states at the ends of the inner sub-steps, time-ordered, used
+to bound the state between shooting nodes).
 """
 
 from __future__ import annotations
@@ -17,54 +18,71 @@ __all__ = ["make_step"]
 IntegratorName = Literal["rk4", "collocation"]
 
 
-def _rk4_substep(f: ca.Function, x: ca.MX, u: ca.MX, h: ca.MX) -> ca.MX:
+def n_params(f: ca.Function) -> int:
+    """Number of model parameters of ``f(x, u[, theta])``."""
+    return int(f.numel_in(2)) if f.n_in() == 3 else 0
+
+
+def _rhs(f: ca.Function, x, u, theta):
+    return f(x, u, theta) if f.n_in() == 3 else f(x, u)
+
+
+def _rk4_substep(f: ca.Function, x: ca.MX, u: ca.MX, h: ca.MX, theta: ca.MX) -> ca.MX:
     """One classical Runge-Kutta step of length h with u held constant."""
-    k1 = f(x, u)
-    k2 = f(x + h / 2 * k1, u)
-    k3 = f(x + h / 2 * k2, u)
-    k4 = f(x + h * k3, u)
+    k1 = _rhs(f, x, u, theta)
+    k2 = _rhs(f, x + h / 2 * k1, u, theta)
+    k3 = _rhs(f, x + h / 2 * k2, u, theta)
+    k4 = _rhs(f, x + h * k3, u, theta)
     return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 
 def _collocation_substep(f: ca.Function, nx: int, nu: int) -> ca.Function:
-    """A Radau-IIA (degree 3) collocation step on [0, 1] with time scaled by p = h."""
+    """A Radau-IIA (degree 3) collocation step on [0, 1] with time scaled by h."""
     x, u, h = ca.MX.sym("x", nx), ca.MX.sym("u", nu), ca.MX.sym("h")
-    dae = {"x": x, "u": u, "p": h, "ode": h * f(x, u)}
+    th = ca.MX.sym("theta", n_params(f))
+    dae = {"x": x, "u": u, "p": ca.vertcat(h, th), "ode": h * _rhs(f, x, u, th)}
     opts = {"number_of_finite_elements": 1, "interpolation_order": 3,
             "collocation_scheme": "radau", "simplify": True}
     return ca.integrator("colloc", "collocation", dae, 0.0, 1.0, opts)
 
 
 def make_step(f: ca.Function, nx: int, nu: int, integrator: IntegratorName = "rk4",
-              substeps: int = 1) -> ca.Function:
+              substeps: int = 1, *, theta_differentiable: bool = True) -> ca.Function:
     """Build the discrete step of length ``p`` made of ``substeps`` equal sub-steps.
 
     Parameters
     ----------
     f : casadi.Function
-        Continuous dynamics ``(x, u) -> xdot``.
+        Continuous dynamics ``(x, u) -> xdot`` or ``(x, u, theta) -> xdot``.
     nx, nu : int
         State and control sizes.
     integrator : {"rk4", "collocation"}
         Explicit RK4 (expandable to SX), or Radau collocation solved by a rootfinder (MX only).
     substeps : int
         Number of sub-steps per step, >= 1.
+    theta_differentiable : bool
+        ``False`` marks ``theta`` as a parameter CasADi does not differentiate by (derivatives
+        by it are zero), as for the compiled step whose Jacobian leaves those columns out.
 
     Returns
     -------
     casadi.Function
-        ``F(x0, u, p) -> (xf, xs)``, an MX graph calling ``f``.
+        ``F(x0, u, p, theta) -> (xf, xs)``, an MX graph calling ``f``.
     """
     x0, u, p = ca.MX.sym("x0", nx), ca.MX.sym("u", nu), ca.MX.sym("p")
+    theta = ca.MX.sym("theta", n_params(f))
     h = p / substeps
     colloc = _collocation_substep(f, nx, nu) if integrator == "collocation" else None
     xk, inner = x0, []
     for j in range(substeps):
-        xk = _rk4_substep(f, xk, u, h) if colloc is None else colloc(x0=xk, u=u, p=h)["xf"]
+        xk = _rk4_substep(f, xk, u, h, theta) if colloc is None else colloc(
+            x0=xk, u=u, p=ca.vertcat(h, theta))["xf"]
         if j < substeps - 1:
             inner.append(xk)
     xs = ca.horzcat(*inner) if inner else ca.MX(nx, 0)
-    return ca.Function("F", [x0, u, p], [xk, xs], ["x0", "u", "p"], ["xf", "xs"])
+    opts = {} if theta_differentiable else {"is_diff_in": [True, True, True, False]}
+    return ca.Function("F", [x0, u, p, theta], [xk, xs], ["x0", "u", "p", "theta"],
+                       ["xf", "xs"], opts)
 
 
 def rk4_step_jacobian(f: ca.Function, nx: int, nu: int, substeps: int = 1) -> ca.Function:
@@ -73,12 +91,17 @@ def rk4_step_jacobian(f: ca.Function, nx: int, nu: int, substeps: int = 1) -> ca
     Propagating ``d x / d(x0, u, p)`` through the eight (for two sub-steps) evaluations of
     ``f`` with ``f``'s own Jacobian takes about half the operations of differentiating the
     whole step as one expression (83 k against 148 k SX instructions on the robot), which is
-    what the solvers evaluate at every iteration. Named and laid out as ``F.jacobian()``
-    (``jac_F``: inputs ``x0, u, p, out_xf, out_xs``), with the same sparsity.
+    what the solvers evaluate at every iteration. Named and laid out as ``F.jacobian()`` of
+    the step with ``theta`` not differentiable (``jac_F``: inputs ``x0, u, p, theta, out_xf,
+    out_xs``), with the same sparsity: the model parameters are parameters of every NLP built
+    on it, so their columns (16 for the robot, 40 % more work) are left out.
     """
+    n_th = n_params(f)
     x, u, p = ca.SX.sym("x0", nx), ca.SX.sym("u", nu), ca.SX.sym("p")
-    xv, uv = ca.SX.sym("x", nx), ca.SX.sym("uu", nu)
-    jf = ca.Function("jf", [xv, uv], [f(xv, uv), ca.jacobian(f(xv, uv), ca.vertcat(xv, uv))])
+    th = ca.SX.sym("theta", n_th)
+    xv, uv, thv = ca.SX.sym("x", nx), ca.SX.sym("uu", nu), ca.SX.sym("th", n_th)
+    fx = _rhs(f, xv, uv, thv)
+    jf = ca.Function("jf", [xv, uv, thv], [fx, ca.jacobian(fx, ca.vertcat(xv, uv))])
     nz = nx + nu + 1
     e_p = ca.DM.zeros(1, nz)
     e_p[nz - 1] = 1.0
@@ -87,7 +110,7 @@ def rk4_step_jacobian(f: ca.Function, nx: int, nu: int, substeps: int = 1) -> ca
     dh = e_p / substeps  # d h / d(x0, u, p)
 
     def stage(xa, jxa):
-        k, a = jf(xa, u)
+        k, a = jf(xa, u, th)
         return k, ca.mtimes(a, ca.vertcat(jxa, du))
 
     xk = x
@@ -104,16 +127,17 @@ def rk4_step_jacobian(f: ca.Function, nx: int, nu: int, substeps: int = 1) -> ca
         if j < substeps - 1:
             inner_x.append(xk)
             inner_j.append(jx)
-    reference = make_step(f, nx, nu, "rk4", substeps).expand().jacobian()
+    reference = make_step(f, nx, nu, "rk4", substeps,
+                          theta_differentiable=False).expand().jacobian()
     n_inner = substeps - 1
     js = ca.vertcat(*inner_j) if inner_j else ca.SX(0, nz)
     # vec(xs) stacks the inner states one after the other, as the rows above do.
     outs = []
-    for blk, (lo, hi) in ((jx, (0, nx)), (jx, (nx, nx + nu)), (jx, (nx + nu, nz)),
-                          (js, (0, nx)), (js, (nx, nx + nu)), (js, (nx + nu, nz))):
-        outs.append(blk[:, lo:hi])
+    for blk in (jx, js):
+        outs += [blk[:, 0:nx], blk[:, nx:nx + nu], blk[:, nx + nu:nz],
+                 ca.SX(blk.size1(), n_th)]  # no columns for theta (not differentiable)
     outs = [ca.project(o, reference.sparsity_out(i)) for i, o in enumerate(outs)]
     out_xf = ca.SX.sym("out_xf", nx)
     out_xs = ca.SX.sym("out_xs", nx, n_inner)
-    return ca.Function(reference.name(), [x, u, p, out_xf, out_xs], outs,
+    return ca.Function(reference.name(), [x, u, p, th, out_xf, out_xs], outs,
                        reference.name_in(), reference.name_out())

@@ -172,13 +172,32 @@ class MpcController:
         }
         self._qp = ca.conic("rti_qp", "hpipm", {"h": hess.sparsity(), "a": jac_g.sparsity()},
                             qp_opts)
-        lbg, ubg = ca.DM(tr.lbg), ca.DM(tr.ubg)
-        lbw, ubw = ca.DM(tr.lbw), ca.DM(tr.ubw)
+        lbg, ubg = ca.MX.sym("lbg", tr.ng), ca.MX.sym("ubg", tr.ng)
+        lbw, ubw = ca.MX.sym("lbw", tr.nw), ca.MX.sym("ubw", tr.nw)
+        self._default_bounds = tuple(ca.DM(getattr(tr, k)) for k in ("lbw", "ubw", "lbg",
+                                                                     "ubg"))
         # The linearisation is one Function call; the QP is called from Python so that its
-        # status can be read (a QP called inside a Function keeps no statistics).
-        return ca.Function("rti_linearise", [w, p],
+        # status can be read (a QP called inside a Function keeps no statistics). The bounds
+        # are inputs, so a solve can set other torque limits (another design) at no cost.
+        return ca.Function("rti_linearise", [w, p, lbw, ubw, lbg, ubg],
                            [hess, grad, jac_g, lbg - g, ubg - g, lbw - w, ubw - w],
-                           ["w", "p"], ["h", "g", "a", "lba", "uba", "lbx", "ubx"])
+                           ["w", "p", "lbw", "ubw", "lbg", "ubg"],
+                           ["h", "g", "a", "lba", "uba", "lbx", "ubx"])
+
+    def _bounds(self, bounds) -> tuple:
+        """The QP's bound vectors: the transcription's, or those of ``bounds``."""
+        if bounds is None:
+            return self._default_bounds
+        tr = self.transcription
+        out = list(self._default_bounds)
+        for j, key in enumerate(("lbw", "ubw", "lbg", "ubg")):
+            if key in bounds:
+                arr = np.asarray(bounds[key], dtype=float).ravel()
+                n = tr.nw if key.endswith("w") else tr.ng
+                if arr.shape != (n,):
+                    raise ValueError(f"bounds[{key!r}] must have {n} entries, got {arr.size}")
+                out[j] = ca.DM(arr)
+        return tuple(out)
 
     # -- run ----------------------------------------------------------------------------------
     def reset(self, guess: OcpResult | np.ndarray | None = None) -> None:
@@ -193,14 +212,16 @@ class MpcController:
             lam_g = guess.lam_g if isinstance(guess, OcpResult) else np.zeros(tr.ng)
             self._memory = _Memory(np.array(w), np.array(lam_x), np.array(lam_g), True)
 
-    def warm_up(self, x0, refs=None, iterations: int = 30) -> int:
+    def warm_up(self, x0, refs=None, iterations: int = 30, *, params=None,
+                bounds=None) -> int:
         """Converge at the start: iterate at ``(x0, refs)`` without shifting.
 
         The first :meth:`step` then starts from this solution (not shifted). Returns the
         iterations done (a real-time iteration stops early once its step is tiny).
+        ``params`` and ``bounds`` as for :meth:`step`.
         """
         tr = self.transcription
-        p = tr.parameters(np.asarray(x0, dtype=float), refs)
+        p = tr.parameters(np.asarray(x0, dtype=float), refs, params)
         x0 = p[: tr.problem.model.nx]
         if self._memory is None:
             self._memory = _Memory(tr.initial_guess(x0), np.zeros(tr.nw), np.zeros(tr.ng))
@@ -210,7 +231,7 @@ class MpcController:
             before = mem.w.copy()
             fallback_u = mem.w[tr.u_index[0]].copy()
             res = (self._rti_step if self.options.scheme == "rti" else self._full_step)(
-                mem, p, fallback_u)
+                mem, p, fallback_u, bounds)
             done += 1
             if res.success and (self.options.scheme == "full"
                                 or np.max(np.abs(mem.w - before)) < 1e-8):
@@ -225,7 +246,7 @@ class MpcController:
         x, u, _ = self.transcription.unpack(self._memory.w)
         return x, u
 
-    def step(self, x_measured, refs=None) -> MpcStep:
+    def step(self, x_measured, refs=None, *, params=None, bounds=None) -> MpcStep:
         """One control period: returns the control to apply now.
 
         Parameters
@@ -234,9 +255,13 @@ class MpcController:
             The measured (or estimated) state.
         refs : array_like (N+1, n_ref), optional
             The references at the nodes of the horizon starting now.
+        params : array_like, optional
+            The predictor's model parameters (default: the model's ``p_default``).
+        bounds : mapping, optional
+            ``lbw, ubw, lbg, ubg`` replacing the transcription's.
         """
         tr = self.transcription
-        p = tr.parameters(np.asarray(x_measured, dtype=float), refs)
+        p = tr.parameters(np.asarray(x_measured, dtype=float), refs, params)
         x0 = p[: tr.problem.model.nx]
         mem = self._memory
         if mem is None:
@@ -250,16 +275,17 @@ class MpcController:
         # The shifted plan, kept as the fallback: its first control is the one planned for now.
         fallback_u = mem.w[tr.u_index[0]].copy()
         if self.options.scheme == "rti":
-            return self._rti_step(mem, p, fallback_u)
-        return self._full_step(mem, p, fallback_u)
+            return self._rti_step(mem, p, fallback_u, bounds)
+        return self._full_step(mem, p, fallback_u, bounds)
 
-    def _rti_step(self, mem: _Memory, p: np.ndarray, fallback_u: np.ndarray) -> MpcStep:
+    def _rti_step(self, mem: _Memory, p: np.ndarray, fallback_u: np.ndarray,
+                  bounds=None) -> MpcStep:
         tr = self.transcription
         start = time.perf_counter()
         w0 = mem.w.copy()
         w0[tr.x_index[0]] = p[: tr.problem.model.nx]
         try:
-            h, g, a, lba, uba, lbx, ubx = self._rti(w0, p)
+            h, g, a, lba, uba, lbx, ubx = self._rti(w0, p, *self._bounds(bounds))
             sol = self._qp(h=h, g=g, a=a, lba=lba, uba=uba, lbx=lbx, ubx=ubx,
                            lam_x0=mem.lam_x, lam_a0=mem.lam_g)
             stats = self._qp.stats()
@@ -280,7 +306,8 @@ class MpcController:
         return MpcStep(u=fallback_u, success=False, status=status, iterations=iters,
                        solve_time_s=elapsed, fallback=True)
 
-    def _full_step(self, mem: _Memory, p: np.ndarray, fallback_u: np.ndarray) -> MpcStep:
+    def _full_step(self, mem: _Memory, p: np.ndarray, fallback_u: np.ndarray,
+                   bounds=None) -> MpcStep:
         tr = self.transcription
         nx = tr.problem.model.nx
         warm = None
@@ -288,8 +315,9 @@ class MpcController:
         if np.any(mem.lam_g):
             warm = _as_result(tr, mem.w, mem.lam_x, mem.lam_g)
             guess = None
+        theta = p[tr.np - tr.problem.n_param:]
         result = self._solver.solve(p[:nx], refs=_refs_of(tr, p), initial_guess=guess,
-                                    warm_start=warm)
+                                    warm_start=warm, params=theta, bounds=bounds)
         if result.success:
             mem.w, mem.lam_x, mem.lam_g = result.w, result.lam_x, result.lam_g
             return MpcStep(u=result.u[0], success=True, status=result.status,
@@ -310,7 +338,8 @@ def _refs_of(tr: Transcription, p: np.ndarray) -> np.ndarray | None:
     pr = tr.problem
     if pr.n_ref == 0:
         return None
-    return p[pr.model.nx:].reshape(pr.intervals + 1, pr.n_ref)
+    n = pr.model.nx
+    return p[n:n + (pr.intervals + 1) * pr.n_ref].reshape(pr.intervals + 1, pr.n_ref)
 
 
 def _as_result(tr: Transcription, w, lam_x, lam_g) -> OcpResult:

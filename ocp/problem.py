@@ -4,11 +4,14 @@ The problem is
 
     min   int_0^T [ l(x, u, r) + 1/2 |res(x, u, r)|^2 ] dt
           + V(x(T), r_N) + 1/2 |res_N(x(T), r_N)|^2 + w_T T
-    s.t.  x' = f(x, u),  x(0) = x0,
+    s.t.  x' = f(x, u[, theta]),  x(0) = x0,
           lbx <= x <= ubx,  lbu <= u <= ubu,  lbg <= h(x, u) <= ubg,
           lbg_N <= h_N(x(T), r_N) <= ubg_N,  tmin <= T <= tmax (free time only),
 
-where ``r`` is a time-varying reference that, like ``x0``, is given at solve time.
+where ``r`` is a time-varying reference that, like ``x0``, is given at solve time, and
+``theta`` the model's parameters (a model whose ``f`` takes a third input), also given at solve
+time: one transcription (and one compiled step) serves every parameter set. Every callback
+may take ``theta`` as a trailing argument: ``l(x, u, r, theta)``, ``h(x, u, r, theta)``, ...
 """
 
 from __future__ import annotations
@@ -30,13 +33,36 @@ PathFn = Callable[[Any, Any], Any]
 
 
 class Model(Protocol):
-    """What ``ocp`` needs of a model (duck typed)."""
+    """What ``ocp`` needs of a model (duck typed).
+
+    ``f`` is ``(x, u) -> xdot`` or ``(x, u, theta) -> xdot``; a parametric model also has
+    ``p_default``, the parameters used when a solve gives none (optional).
+    """
 
     nx: int
     nu: int
     state_names: tuple[str, ...]
     control_names: tuple[str, ...]
-    f: ca.Function  # (x, u) -> xdot, continuous dynamics
+    f: ca.Function  # (x, u[, theta]) -> xdot, continuous dynamics
+
+
+def with_params(fn: Callable[..., Any] | None, n_args: int) -> Callable[..., Any] | None:
+    """``fn`` as a function of ``n_args`` arguments plus ``theta``, whatever its own arity.
+
+    A callback may leave out the trailing ``theta`` (and, for path constraints, ``r``).
+    """
+    if fn is None:
+        return None
+    try:
+        params = inspect.signature(fn).parameters.values()
+        if any(p.kind == p.VAR_POSITIONAL for p in params):
+            return fn
+        arity = len(list(params))
+    except (TypeError, ValueError):
+        arity = n_args
+    if arity > n_args:
+        return fn
+    return lambda *args: fn(*args[:arity])
 
 
 def _bounds(name_lb: str, lb: Any, name_ub: str, ub: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -136,6 +162,8 @@ class Problem:
     time_cost: float = 0.0
     n_path: int = field(init=False, repr=False)
     n_terminal: int = field(init=False, repr=False)
+    n_param: int = field(init=False, repr=False)
+    param_default: Any = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         m = self.model
@@ -146,11 +174,26 @@ class Problem:
         nx, nu = m.nx, m.nu
         if len(m.state_names) != nx or len(m.control_names) != nu:
             raise ValueError(f"model names do not match nx={nx}, nu={nu}")
-        if not isinstance(m.f, ca.Function) or m.f.n_in() != 2:
-            raise ValueError("model.f must be a casadi.Function (x, u) -> xdot")
+        if not isinstance(m.f, ca.Function) or m.f.n_in() not in (2, 3):
+            raise ValueError("model.f must be a casadi.Function (x, u) -> xdot or "
+                             "(x, u, theta) -> xdot")
         if m.f.size_in(0) != (nx, 1) or m.f.size_in(1) != (nu, 1) or m.f.size_out(0) != (nx, 1):
             raise ValueError(f"model.f has inputs {m.f.size_in(0)}, {m.f.size_in(1)} and "
                              f"output {m.f.size_out(0)}; ({nx},1), ({nu},1) -> ({nx},1) required")
+        n_param = 0
+        default = None
+        if m.f.n_in() == 3:
+            n_param = int(m.f.numel_in(2))
+            if m.f.size2_in(2) not in (0, 1):
+                raise ValueError(f"model.f's parameter input has shape {m.f.size_in(2)}; a "
+                                 "column vector is required")
+            if getattr(m, "p_default", None) is not None:
+                default = np.array(m.p_default, dtype=float).ravel()
+                if default.shape != (n_param,) or not np.isfinite(default).all():
+                    raise ValueError(f"model.p_default must be {n_param} finite values")
+                default.flags.writeable = False
+        object.__setattr__(self, "n_param", n_param)
+        object.__setattr__(self, "param_default", default)
         if not (isinstance(self.horizon, Real) and np.isfinite(self.horizon)
                 and self.horizon > 0):
             raise ValueError(f"horizon={self.horizon!r} is not allowed; use a finite T > 0 (s)")
@@ -183,19 +226,20 @@ class Problem:
             object.__setattr__(self, hi, b)
 
         x, u, r = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("r", self.n_ref)
+        th = ca.SX.sym("theta", n_param)
         for name in ("stage_cost", "terminal_cost"):
-            fn = getattr(self, name)
-            args = (x, u, r) if name == "stage_cost" else (x, r)
+            fn = self.callback(name)
+            args = (x, u, r, th) if name == "stage_cost" else (x, r, th)
             if fn is not None and _probe(fn, args, name) != 1:
                 raise ValueError(f"{name} must return a scalar")
         if self.stage_residual is not None:
-            _probe(self.stage_residual, (x, u, r), "stage_residual")
+            _probe(self.callback("stage_residual"), (x, u, r, th), "stage_residual")
         if self.terminal_residual is not None:
-            _probe(self.terminal_residual, (x, r), "terminal_residual")
+            _probe(self.callback("terminal_residual"), (x, r, th), "terminal_residual")
         n_path = 0 if self.path_constraints is None else _probe(
-            self.path_constraint_function(), (x, u, r), "path_constraints")
+            self.path_constraint_function(), (x, u, r, th), "path_constraints")
         n_term = 0 if self.terminal_constraints is None else _probe(
-            self.terminal_constraints, (x, r), "terminal_constraints")
+            self.callback("terminal_constraints"), (x, r, th), "terminal_constraints")
         for name in ("lbg", "ubg"):
             v = getattr(self, name)
             if self.path_constraints is not None and v is not None and np.ndim(v) == 2:
@@ -225,16 +269,17 @@ class Problem:
         object.__setattr__(self, "n_path", n_path)
         object.__setattr__(self, "n_terminal", n_term)
 
-    def path_constraint_function(self) -> Callable[[Any, Any, Any], Any]:
-        """``path_constraints`` as a function of ``(x, u, r)`` whatever its own arity."""
-        fn = self.path_constraints
-        if fn is None:
+    def callback(self, name: str) -> Callable[..., Any] | None:
+        """The callback ``name`` taking its full arguments plus ``theta`` (or ``None``)."""
+        n_args = {"stage_cost": 3, "stage_residual": 3, "terminal_cost": 2,
+                  "terminal_residual": 2, "terminal_constraints": 2, "path_constraints": 3}
+        return with_params(getattr(self, name), n_args[name])
+
+    def path_constraint_function(self) -> Callable[[Any, Any, Any, Any], Any]:
+        """``path_constraints`` as a function of ``(x, u, r, theta)`` whatever its arity."""
+        if self.path_constraints is None:
             raise ValueError("the problem has no path constraints")
-        try:
-            n_args = len(inspect.signature(fn).parameters)
-        except (TypeError, ValueError):
-            n_args = 2
-        return fn if n_args >= 3 else (lambda x, u, r: fn(x, u))
+        return self.callback("path_constraints")
 
     def path_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the path constraints node by node, each (N, n_path)."""

@@ -154,7 +154,8 @@ class Solver:
     _bounds: dict = field(repr=False)
 
     def solve(self, x0: Any, refs: Any = None, initial_guess: Any = None,
-              warm_start: OcpResult | None = None) -> OcpResult:
+              warm_start: OcpResult | None = None, *, params: Any = None,
+              bounds: Mapping[str, Any] | None = None) -> OcpResult:
         """Solve for initial state ``x0`` and references ``refs``.
 
         Parameters
@@ -167,6 +168,11 @@ class Solver:
             Primal start; default: x0 held over the horizon, zero controls.
         warm_start : OcpResult, optional
             Previous result of this transcription: its w, lam_x and lam_g are the start.
+        params : array_like, optional
+            The model's parameters (default: the model's ``p_default``).
+        bounds : mapping, optional
+            ``lbw, ubw, lbg, ubg`` replacing the transcription's (see
+            :meth:`~ocp.transcription.Transcription.bounds`).
 
         Returns
         -------
@@ -175,7 +181,20 @@ class Solver:
             for that (raises ValueError for bad input).
         """
         tr = self.transcription
-        p = tr.parameters(x0, refs)
+        p = tr.parameters(x0, refs, params)
+        box = dict(self._bounds)
+        if bounds is not None:
+            for key, name in (("lbw", "lbx"), ("ubw", "ubx"), ("lbg", "lbg"), ("ubg", "ubg")):
+                if key in bounds:
+                    arr = np.asarray(bounds[key], dtype=float).ravel()
+                    n = tr.nw if key.endswith("w") else tr.ng
+                    if arr.shape != (n,):
+                        raise ValueError(f"bounds[{key!r}] must have {n} entries, got "
+                                         f"{arr.size}")
+                    box[name] = ca.DM(arr)
+            unknown = set(bounds) - {"lbw", "ubw", "lbg", "ubg"}
+            if unknown:
+                raise ValueError(f"unknown bounds {sorted(unknown)}; allowed: lbw, ubw, lbg, ubg")
         lam = None
         if warm_start is not None:
             if not isinstance(warm_start, OcpResult):
@@ -195,7 +214,7 @@ class Solver:
         else:
             w0 = tr.initial_guess(p[: tr.problem.model.nx])
         w0[tr.x_index[0]] = p[: tr.problem.model.nx]
-        args = dict(self._bounds, x0=w0, p=p)
+        args = dict(box, x0=w0, p=p)
         fn = self.cold
         if lam is not None:
             fn = self.warm

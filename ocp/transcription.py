@@ -3,7 +3,7 @@
 Layout (stage-wise, so HPIPM and fatrop can see the optimal-control structure)::
 
     w = [x_0, (T_0), u_0, x_1, (T_1), u_1, ..., x_N, (T_N)]
-    p = [x0 (nx), r_0, ..., r_N (n_ref each)]
+    p = [x0 (nx), r_0, ..., r_N (n_ref each), theta (the model's parameters)]
     g = [gap_0, x_0 - x0, h(x_0, u_0), sub_0,  gap_1, h_1, sub_1, ...,  h_N(x_N, r_N)]
 
 with ``gap_k = x_{k+1} - F(x_k, u_k, dt)`` and ``sub_k`` the bounded components of the states
@@ -11,6 +11,10 @@ at the inner sub-steps of F (``bound_substeps``). With ``free_time`` the horizon
 constant extra state T_k (``T_{k+1} - T_k = 0`` is part of the gap), not as one variable at
 the end of w: a single T would couple every stage and break the banded structure that HPIPM
 and fatrop rely on. The stage cost is integrated by the rectangle rule ``dt * l(x_k, u_k, r_k)``.
+
+The model's parameters ``theta`` are NLP parameters, so one transcription serves every
+parameter set, and the bounds (rail ranges, torque limits) can be set anew for each solve
+(:meth:`Transcription.bounds`) without rebuilding anything.
 """
 
 from __future__ import annotations
@@ -130,6 +134,7 @@ class Transcription:
     stage_ng: tuple[int, ...]
     residual_size: int
     explicit_jac_g: ca.Function | None = None
+    bounded_substeps: np.ndarray | None = None
 
     @property
     def nw(self) -> int:
@@ -143,8 +148,44 @@ class Transcription:
 
     @property
     def np(self) -> int:
-        """Number of parameters, nx + (N+1) n_ref."""
-        return self.problem.model.nx + (self.problem.intervals + 1) * self.problem.n_ref
+        """Number of parameters, nx + (N+1) n_ref + n_param."""
+        pr = self.problem
+        return pr.model.nx + (pr.intervals + 1) * pr.n_ref + pr.n_param
+
+    def bounds(self, *, lbx=None, ubx=None, lbu=None, ubu=None, lbg=None,
+               ubg=None) -> dict[str, np.ndarray]:
+        """``lbw, ubw, lbg, ubg`` for other state, control or path bounds than the problem's.
+
+        Each argument is shaped as the :class:`~ocp.problem.Problem` field of the same name
+        (``lbg, ubg`` per node or for every node); ``None`` keeps the problem's. The states
+        bounded at the sub-steps stay those with finite bounds in the problem.
+        """
+        pr = self.problem
+        nx, nu = pr.model.nx, pr.model.nu
+
+        def vec(name, value, default, n):
+            if value is None:
+                return default
+            arr = np.asarray(value, dtype=float).ravel()
+            if arr.shape != (n,) or np.isnan(arr).any():
+                raise ValueError(f"{name} must be {n} numbers (no NaN), got shape {arr.shape}")
+            return arr
+
+        lbx, ubx = vec("lbx", lbx, pr.lbx, nx), vec("ubx", ubx, pr.ubx, nx)
+        lbu, ubu = vec("lbu", lbu, pr.lbu, nu), vec("ubu", ubu, pr.ubu, nu)
+        for lo, hi, name in ((lbx, ubx, "x"), (lbu, ubu, "u")):
+            if (lo > hi).any():
+                raise ValueError(f"lb{name} > ub{name} at indices "
+                                 f"{np.flatnonzero(lo > hi).tolist()}")
+        path = pr.path_bounds()
+        if lbg is not None or ubg is not None:
+            shape = (pr.intervals, pr.n_path)
+            path = tuple(np.broadcast_to(np.asarray(v if v is not None else d, dtype=float),
+                                         shape) for v, d in ((lbg, path[0]), (ubg, path[1])))
+        lbw, ubw, lbg_a, ubg_a = _nlp_bounds(pr, self.method, self.x_index, self.u_index,
+                                             self.t_index, lbx, ubx, lbu, ubu, path,
+                                             self.bounded_substeps)
+        return {"lbw": lbw, "ubw": ubw, "lbg": lbg_a, "ubg": ubg_a}
 
     # --- NLP functions for solvers and real-time iterations (MX; expand them if wanted) ---
     @cached_property
@@ -198,18 +239,38 @@ class Transcription:
                            ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
 
     # --- packing ---
-    def parameters(self, x0: np.ndarray, refs: np.ndarray | None = None) -> np.ndarray:
-        """Stack x0 (nx,) and refs (N+1, n_ref) into p; refs of shape (n_ref,) are held."""
+    def model_parameters(self, theta=None) -> np.ndarray:
+        """The model parameters checked: ``theta`` or the model's ``p_default``."""
+        pr = self.problem
+        if theta is None:
+            if pr.n_param and pr.param_default is None:
+                raise ValueError(f"the model has {pr.n_param} parameters and no p_default: "
+                                 "pass params")
+            return np.zeros(0) if not pr.n_param else np.array(pr.param_default)
+        th = np.asarray(theta, dtype=float).ravel()
+        if th.shape != (pr.n_param,) or not np.isfinite(th).all():
+            raise ValueError(f"params must be {pr.n_param} finite values, got shape "
+                             f"{th.shape}")
+        return th
+
+    def parameters(self, x0: np.ndarray, refs: np.ndarray | None = None,
+                   theta: np.ndarray | None = None) -> np.ndarray:
+        """Stack x0 (nx,), refs (N+1, n_ref) and the model parameters into p.
+
+        refs of shape (n_ref,) are held over the horizon; ``theta`` defaults to the model's
+        ``p_default``.
+        """
         pr = self.problem
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (pr.model.nx,):
             raise ValueError(f"x0 has shape {x0.shape}; ({pr.model.nx},) is required")
         if not np.isfinite(x0).all():
             raise ValueError(f"x0={x0.tolist()} is not finite")
+        th = self.model_parameters(theta)
         if pr.n_ref == 0:
             if refs is not None and np.size(refs) != 0:
                 raise ValueError(f"refs given with shape {np.shape(refs)} but n_ref=0")
-            return x0
+            return np.concatenate([x0, th])
         if refs is None:
             raise ValueError(f"refs are required: the problem has n_ref={pr.n_ref}")
         refs = np.asarray(refs, dtype=float)
@@ -220,7 +281,7 @@ class Transcription:
                              f"or ({pr.n_ref},) is required")
         if not np.isfinite(refs).all():
             raise ValueError("refs contain NaN or inf")
-        return np.concatenate([x0, refs.ravel()])
+        return np.concatenate([x0, refs.ravel(), th])
 
     def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         """Split w into x (N+1, nx), u (N, nu) and the horizon T (s)."""
@@ -266,134 +327,171 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
     if not isinstance(problem, Problem) or not isinstance(method, MultipleShooting):
         raise ValueError("transcribe takes a Problem and a MultipleShooting")
     pr, m = problem, problem.model
-    N, nx, nu, nr, ft = pr.intervals, m.nx, m.nu, pr.n_ref, pr.free_time
+    N, nx, nu, nr, ft, nth = pr.intervals, m.nx, m.nu, pr.n_ref, pr.free_time, pr.n_param
     nxa = nx + int(ft)  # stage state size: x_k and, with free time, T_k
     ns = nxa + nu
     nw = N * ns + nxa
+    lay = _Layout(nx=nx, nxa=nxa, ns=ns, nr=nr, N=N, ft=ft, horizon=pr.horizon)
 
     w = ca.MX.sym("w", nw)
-    p = ca.MX.sym("p", nx + (N + 1) * nr)
-    xa, X, U, R, Tk, dt_row = _split(w, p, nx, nxa, ns, nr, N, ft, pr.horizon)
+    p = ca.MX.sym("p", nx + (N + 1) * nr + nth)
+    xa, X, U, R, Tk, dt_row, th = lay.split(w, p)
     dt = dt_row if ft else ca.MX(pr.horizon / N)  # per stage with free time, else one value
     T_total = Tk[0, N] if ft else ca.MX(pr.horizon)
 
-    step = make_step(m.f, nx, nu, method.integrator, method.substeps)
+    # The compiled step is not differentiated by theta: its Jacobian leaves those columns out.
+    step = make_step(m.f, nx, nu, method.integrator, method.substeps,
+                     theta_differentiable=not method.compiled)
     if method.compiled:
         jac = rk4_step_jacobian(m.f, nx, nu, method.substeps)
         step = compile_function(step.expand(), jacobian=jac)
     # A serial map: CasADi's thread map starts threads at every call, and with the stage
     # Jacobians at about 80 us each that made the NLP Jacobian slower, not faster (measured).
-    xf, xs = step.map(N)(X[:, :N], U, dt_row)
+    xf, xs = step.map(N)(X[:, :N], U, dt_row, th)
     xs_sym, u_sym, r_sym = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("r", nr)
-    h = ca.Function("h", [xs_sym, u_sym, r_sym],
-                    [ca.SX(pr.path_constraint_function()(xs_sym, u_sym, r_sym))]) \
+    th_sym = ca.SX.sym("theta", nth)
+    h = ca.Function("h", [xs_sym, u_sym, r_sym, th_sym],
+                    [ca.SX(pr.path_constraint_function()(xs_sym, u_sym, r_sym, th_sym))]) \
         if pr.n_path else None
-    hN = ca.Function("hN", [xs_sym, r_sym], [ca.SX(pr.terminal_constraints(xs_sym, r_sym))]) \
+    hN = ca.Function("hN", [xs_sym, r_sym, th_sym],
+                     [ca.SX(pr.callback("terminal_constraints")(xs_sym, r_sym, th_sym))]) \
         if pr.n_terminal else None
+    bounded = np.flatnonzero(np.isfinite(pr.lbx) | np.isfinite(pr.ubx))
+    n_inner = method.substeps - 1
+    sub_bounded = bounded if method.bound_substeps and n_inner and bounded.size else \
+        np.zeros(0, dtype=int)
 
-    def assemble(xa, X, U, R, p, Tk, xf, xs):
-        """g and its bounds, in stage order, from the layout and the steps' outputs."""
+    def assemble(xa, X, U, R, p, Tk, th, xf, xs):
+        """g in stage order, from the layout and the steps' outputs."""
         gap = xa[:, 1:] - (ca.vertcat(xf, Tk[:, :N]) if ft else xf)
-
-        # Stage-local constraint rows (columns are stages k = 0..N-1).
-        # Bounds per stage: rows (N, n) so that node-wise path bounds fit in.
-        blocks, lo_rows, hi_rows = [gap], [np.zeros((N, nxa))], [np.zeros((N, nxa))]
+        blocks = [gap]  # stage-local rows; columns are stages k = 0..N-1
         if pr.n_path:
-            blocks.append(h.map(N)(X[:, :N], U, R[:, :N]))
-            path_lo, path_hi = pr.path_bounds()
-            lo_rows.append(path_lo)
-            hi_rows.append(path_hi)
-        bounded = np.flatnonzero(np.isfinite(pr.lbx) | np.isfinite(pr.ubx))
-        n_inner = method.substeps - 1
-        if method.bound_substeps and n_inner and bounded.size:
+            blocks.append(h.map(N)(X[:, :N], U, R[:, :N], th))
+        if sub_bounded.size:
             # xs is nx x (N * n_inner); regroup so stage k's inner states form column k.
-            sub = ca.reshape(xs[bounded.tolist(), :], bounded.size * n_inner, N)
-            blocks.append(sub)
-            lo_rows.append(np.tile(pr.lbx[bounded], (N, n_inner)))
-            hi_rows.append(np.tile(pr.ubx[bounded], (N, n_inner)))
+            blocks.append(ca.reshape(xs[sub_bounded.tolist(), :], sub_bounded.size * n_inner,
+                                     N))
         G = ca.vertcat(*blocks)
-        lo_stage, hi_stage = np.hstack(lo_rows), np.hstack(hi_rows)
         init = X[:, 0] - p[:nx]
         g_parts = [G[:nxa, 0], init, G[nxa:, 0], ca.vec(G[:, 1:])]
-        lbg = [lo_stage[0, :nxa], np.zeros(nx), lo_stage[0, nxa:], lo_stage[1:].ravel()]
-        ubg = [hi_stage[0, :nxa], np.zeros(nx), hi_stage[0, nxa:], hi_stage[1:].ravel()]
         if pr.n_terminal:
-            g_parts.append(hN(X[:, N], R[:, N]))
-            lbg.append(pr.lbg_terminal)
-            ubg.append(pr.ubg_terminal)
-        g = ca.vertcat(*g_parts)
-        return g, lo_stage, hi_stage, lbg, ubg
+            g_parts.append(hN(X[:, N], R[:, N], th))
+        return ca.vertcat(*g_parts)
 
-    g, lo_stage, hi_stage, lbg, ubg = assemble(xa, X, U, R, p, Tk, xf, xs)
-    jac_g = _assembled_jacobian(step, w, p, assemble, nw, ns, nxa, nx, nu, nr, N, ft,
-                                pr.horizon, method.substeps) if method.compiled else None
-    lbg_a, ubg_a = np.concatenate(lbg), np.concatenate(ubg)
+    g = assemble(xa, X, U, R, p, Tk, th, xf, xs)
+    jac_g = _assembled_jacobian(step, w, p, assemble, lay, nu, method.substeps) \
+        if method.compiled else None
 
     # Cost: f = 1/2 |res|^2 + f_other.
     f_other = ca.MX(0)
     if pr.stage_cost is not None:
-        lf = ca.Function("l", [xs_sym, u_sym, r_sym], [pr.stage_cost(xs_sym, u_sym, r_sym)])
-        f_other += ca.sum2(dt * lf.map(N)(X[:, :N], U, R[:, :N])) if ft else \
-            dt * ca.sum2(lf.map(N)(X[:, :N], U, R[:, :N]))
+        lf = ca.Function("l", [xs_sym, u_sym, r_sym, th_sym],
+                         [pr.callback("stage_cost")(xs_sym, u_sym, r_sym, th_sym)])
+        f_other += ca.sum2(dt * lf.map(N)(X[:, :N], U, R[:, :N], th)) if ft else \
+            dt * ca.sum2(lf.map(N)(X[:, :N], U, R[:, :N], th))
     if pr.terminal_cost is not None:
-        vf = ca.Function("V", [xs_sym, r_sym], [pr.terminal_cost(xs_sym, r_sym)])
-        f_other += vf(X[:, N], R[:, N])
+        vf = ca.Function("V", [xs_sym, r_sym, th_sym],
+                         [pr.callback("terminal_cost")(xs_sym, r_sym, th_sym)])
+        f_other += vf(X[:, N], R[:, N], th)
     if pr.time_cost:
         f_other += pr.time_cost * T_total
     res = []
     if pr.stage_residual is not None:
-        rf = ca.Function("res", [xs_sym, u_sym, r_sym],
-                         [ca.SX(pr.stage_residual(xs_sym, u_sym, r_sym))])
-        stage_res = rf.map(N)(X[:, :N], U, R[:, :N])
+        rf = ca.Function("res", [xs_sym, u_sym, r_sym, th_sym],
+                         [ca.SX(pr.callback("stage_residual")(xs_sym, u_sym, r_sym, th_sym))])
+        stage_res = rf.map(N)(X[:, :N], U, R[:, :N], th)
         res.append(ca.vec(stage_res * ca.repmat(ca.sqrt(dt), stage_res.size1(), 1 if ft else N)))
     if pr.terminal_residual is not None:
-        rN = ca.Function("resN", [xs_sym, r_sym],
-                         [ca.SX(pr.terminal_residual(xs_sym, r_sym))])
-        res.append(rN(X[:, N], R[:, N]))
+        rN = ca.Function("resN", [xs_sym, r_sym, th_sym],
+                         [ca.SX(pr.callback("terminal_residual")(xs_sym, r_sym, th_sym))])
+        res.append(rN(X[:, N], R[:, N], th))
     residual = ca.vertcat(*res) if res else ca.MX(0, 1)
     f = 0.5 * ca.sumsqr(residual) + f_other
 
-    # Bounds on w, and the layout.
+    # The layout, and the bounds on w and g.
     offs = np.arange(N + 1) * ns
     x_index = offs[:, None] + np.arange(nx)
     u_index = offs[:N, None] + nxa + np.arange(nu)
     t_index = offs + nx if ft else None
-    lbw, ubw = np.empty(nw), np.empty(nw)
-    lbw[x_index], ubw[x_index] = pr.lbx, pr.ubx
-    # x_0 is fixed by the x_0 - x0 = 0 row; not bounding it keeps a measured x0 that is
-    # marginally outside the bounds feasible.
-    lbw[x_index[0]], ubw[x_index[0]] = -np.inf, np.inf
-    lbw[u_index], ubw[u_index] = pr.lbu, pr.ubu
-    if ft:
-        lbw[t_index], ubw[t_index] = pr.time_bounds
-    n_stage = lo_stage.shape[1] - nxa
+    lbw, ubw, lbg_a, ubg_a = _nlp_bounds(pr, method, x_index, u_index, t_index, pr.lbx,
+                                         pr.ubx, pr.lbu, pr.ubu, pr.path_bounds(),
+                                         sub_bounded)
+    n_stage = pr.n_path + sub_bounded.size * n_inner
     stage_ng = (nx + n_stage,) + (n_stage,) * (N - 1) + (pr.n_terminal,)
 
     return Transcription(
         problem=pr, method=method, nlp={"x": w, "p": p, "f": f, "g": g}, step=step,
         f_other=f_other, residual_expr=residual,
-        lbw=_frozen(lbw), ubw=_frozen(ubw), lbg=_frozen(lbg_a), ubg=_frozen(ubg_a),
+        lbw=lbw, ubw=ubw, lbg=lbg_a, ubg=ubg_a,
         equality=_frozen(lbg_a == ubg_a, bool),
         x_index=_frozen(x_index, int), u_index=_frozen(u_index, int),
         t_index=None if t_index is None else _frozen(t_index, int),
         stage_nx=(nxa,) * (N + 1), stage_nu=(nu,) * N + (0,), stage_ng=stage_ng,
         residual_size=int(residual.numel()), explicit_jac_g=jac_g,
+        bounded_substeps=_frozen(sub_bounded, int),
     )
 
 
-def _split(w, p, nx, nxa, ns, nr, N, ft, horizon):
-    """The layout of w and p for symbols of any kind (MX or SX)."""
-    stages = ca.reshape(w[: N * ns], ns, N)
-    xa = ca.horzcat(stages[:nxa, :], w[N * ns:])
-    X, U = xa[:nx, :], stages[nxa:, :]
-    R = ca.reshape(p[nx:], nr, N + 1)
-    Tk = xa[nx, :] if ft else None
-    dt = Tk[:, :N] / N if ft else ca.DM.ones(1, N) * (horizon / N)
-    return xa, X, U, R, Tk, dt
+def _nlp_bounds(pr: Problem, method: MultipleShooting, x_index, u_index, t_index, lbx, ubx,
+                lbu, ubu, path, sub_bounded):
+    """``lbw, ubw, lbg, ubg`` (read-only) in the layout of :func:`transcribe`."""
+    N, nx = pr.intervals, pr.model.nx
+    nxa = nx + int(pr.free_time)
+    n_inner = method.substeps - 1
+    nw = int(x_index[-1, -1]) + 1 + int(pr.free_time)
+    lbw, ubw = np.empty(nw), np.empty(nw)
+    lbw[x_index], ubw[x_index] = lbx, ubx
+    # x_0 is fixed by the x_0 - x0 = 0 row; not bounding it keeps a measured x0 that is
+    # marginally outside the bounds feasible.
+    lbw[x_index[0]], ubw[x_index[0]] = -np.inf, np.inf
+    lbw[u_index], ubw[u_index] = lbu, ubu
+    if t_index is not None:
+        lbw[t_index], ubw[t_index] = pr.time_bounds
+    # Rows per stage (N, n) so that node-wise path bounds fit in.
+    lo_rows, hi_rows = [np.zeros((N, nxa))], [np.zeros((N, nxa))]
+    if pr.n_path:
+        lo_rows.append(np.asarray(path[0]))
+        hi_rows.append(np.asarray(path[1]))
+    if len(sub_bounded):
+        lo_rows.append(np.tile(np.asarray(lbx)[sub_bounded], (N, n_inner)))
+        hi_rows.append(np.tile(np.asarray(ubx)[sub_bounded], (N, n_inner)))
+    lo, hi = np.hstack(lo_rows), np.hstack(hi_rows)
+    lbg = [lo[0, :nxa], np.zeros(nx), lo[0, nxa:], lo[1:].ravel()]
+    ubg = [hi[0, :nxa], np.zeros(nx), hi[0, nxa:], hi[1:].ravel()]
+    if pr.n_terminal:
+        lbg.append(pr.lbg_terminal)
+        ubg.append(pr.ubg_terminal)
+    return _frozen(lbw), _frozen(ubw), _frozen(np.concatenate(lbg)), _frozen(np.concatenate(ubg))
 
 
-def _assembled_jacobian(step, w, p, assemble, nw, ns, nxa, nx, nu, nr, N, ft, horizon,
-                        substeps) -> ca.Function:
+@dataclass(frozen=True)
+class _Layout:
+    """Sizes of the stage-wise layout of w and p."""
+
+    nx: int
+    nxa: int
+    ns: int
+    nr: int
+    N: int
+    ft: bool
+    horizon: float
+
+    def split(self, w, p):
+        """``xa, X, U, R, Tk, dt, theta`` of symbols of any kind (MX or SX)."""
+        nx, nxa, ns, nr, N = self.nx, self.nxa, self.ns, self.nr, self.N
+        stages = ca.reshape(w[: N * ns], ns, N)
+        xa = ca.horzcat(stages[:nxa, :], w[N * ns:])
+        X, U = xa[:nx, :], stages[nxa:, :]
+        n_ref = nx + (N + 1) * nr
+        R = ca.reshape(p[nx:n_ref], nr, N + 1)
+        theta = p[n_ref:]
+        Tk = xa[nx, :] if self.ft else None
+        dt = Tk[:, :N] / N if self.ft else ca.DM.ones(1, N) * (self.horizon / N)
+        return xa, X, U, R, Tk, dt, theta
+
+
+def _assembled_jacobian(step, w, p, assemble, lay: _Layout, nu: int,
+                        substeps: int) -> ca.Function:
     """``nlp_jac_g(x, p) -> (g, jac_g_x)`` with the stage Jacobians placed by one SX copy.
 
     CasADi's AD of the MX graph evaluates the compiled stage Jacobians fast but spends as
@@ -401,14 +499,18 @@ def _assembled_jacobian(step, w, p, assemble, nw, ns, nxa, nx, nu, nr, N, ft, ho
     once more in SX with each step replaced by a linear model whose coefficients are symbols;
     the SX Jacobian of that is the NLP Jacobian as a function of those coefficients (a copy
     of each, plus the cheap path-constraint derivatives), and the compiled Jacobian feeds
-    them in one mapped call.
+    them in one mapped call. The model parameters are NLP parameters: their Jacobian blocks
+    (empty in the compiled step) are never needed.
     """
+    nx, N = lay.nx, lay.N
     jac = step.jacobian()
-    ws, ps = ca.SX.sym("w", nw), ca.SX.sym("p", p.numel())
-    xa, X, U, R, Tk, dt = _split(ws, ps, nx, nxa, ns, nr, N, ft, horizon)
+    # Outputs of jac_F: d(xf, xs) / d(x0, u, p, theta); theta's blocks are left out.
+    used = [0, 1, 2, 4, 5, 6]
+    ws, ps = ca.SX.sym("w", w.numel()), ca.SX.sym("p", p.numel())
+    xa, X, U, R, Tk, dt, th = lay.split(ws, ps)
     n_inner = substeps - 1
     coeffs, nz = [], []
-    for j in range(6):
+    for j in used:
         sp = jac.sparsity_out(j)
         syms = [ca.SX.sym(f"c{j}_{k}", sp) for k in range(N)]
         coeffs.append(syms)
@@ -423,14 +525,14 @@ def _assembled_jacobian(step, w, p, assemble, nw, ns, nxa, nx, nu, nr, N, ft, ho
             xs_cols.append(ca.reshape(lin, nx, n_inner))
     xf_s = ca.horzcat(*xf_cols)
     xs_s = ca.horzcat(*xs_cols) if xs_cols else ca.SX(nx, 0)
-    g_s = assemble(xa, X, U, R, ps, Tk, xf_s, xs_s)[0]
+    g_s = assemble(xa, X, U, R, ps, Tk, th, xf_s, xs_s)
     c = ca.vertcat(*nz)
     place = ca.Function("place_jac_g", [ws, ps, c], [ca.jacobian(g_s, ws)])
     # The MX side: g itself, and the stage Jacobians from the compiled step, mapped.
-    xam, Xm, Um, Rm, Tkm, dtm = _split(w, p, nx, nxa, ns, nr, N, ft, horizon)
-    blocks = jac.map(N)(Xm[:, :N], Um, dtm, 0, 0)
-    cm = ca.vertcat(*[b.nz[:] for b in blocks])
-    xf, xs = step.map(N)(Xm[:, :N], Um, dtm)
-    g = assemble(xam, Xm, Um, Rm, p, Tkm, xf, xs)[0]
+    xam, Xm, Um, Rm, Tkm, dtm, thm = lay.split(w, p)
+    blocks = jac.map(N)(Xm[:, :N], Um, dtm, thm, 0, 0)
+    cm = ca.vertcat(*[blocks[j].nz[:] for j in used])
+    xf, xs = step.map(N)(Xm[:, :N], Um, dtm, thm)
+    g = assemble(xam, Xm, Um, Rm, p, Tkm, thm, xf, xs)
     return ca.Function("nlp_jac_g", [w, p], [g, place(w, p, cm)], ["x", "p"],
                        ["g", "jac_g_x"])

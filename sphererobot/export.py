@@ -3,10 +3,13 @@
 The exported Functions take and give dense, column-major arrays only, so a C caller needs no
 sparsity bookkeeping:
 
-- ``sphererobot_f``: ``(x, tau) -> xdot``, :attr:`SphereRobot.f`;
-- ``sphererobot_F``: ``(x0, tau, dt) -> xf``, :attr:`SphereRobot.F` (RK4, torques held);
-- ``sphererobot_jac_f``: ``(x, tau) -> (jac_xdot_x, jac_xdot_tau)``;
-- ``sphererobot_jac_F``: ``(x0, tau, dt) -> (jac_xf_x0, jac_xf_tau, jac_xf_dt)``.
+- ``sphererobot_f``: ``(x, tau, p) -> xdot``, :attr:`SphereRobot.f`;
+- ``sphererobot_F``: ``(x0, tau, dt, p) -> xf``, :attr:`SphereRobot.F` (RK4, torques held);
+- ``sphererobot_jac_f``: ``(x, tau, p) -> (jac_xdot_x, jac_xdot_tau)``;
+- ``sphererobot_jac_F``: ``(x0, tau, dt, p) -> (jac_xf_x0, jac_xf_tau, jac_xf_dt)``.
+
+``p`` is the parameter vector (``manifest.json`` names its entries and gives the preset's
+values), so one exported library serves every design. The Jacobians are by the other inputs.
 """
 
 from __future__ import annotations
@@ -21,13 +24,15 @@ import casadi as ca
 from .model import Orientation, SphereRobot
 from .params import RobotParams
 
-__all__ = ["C_FILE", "ExportResult", "export", "exported_functions"]
+__all__ = ["C_FILE", "EXPORTABLE", "ExportResult", "export", "exported_functions"]
 
 log = logging.getLogger(__name__)
 
 #: Name of the generated C source; the header has the same stem and ``.h``.
 C_FILE = "sphererobot.c"
 _PREFIX = "sphererobot_"
+#: The Functions :func:`export` can write, by their short names.
+EXPORTABLE: tuple[str, ...] = ("f", "F", "jac_f", "jac_F")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -48,24 +53,31 @@ class ExportResult:
     manifest: dict = field(default_factory=dict)
 
 
-def exported_functions(robot: SphereRobot) -> dict[str, ca.Function]:
-    """The four exported Functions of ``robot``, with dense outputs, by name.
+def exported_functions(robot: SphereRobot,
+                       names: tuple[str, ...] = EXPORTABLE) -> dict[str, ca.Function]:
+    """The exported Functions of ``robot`` (``names`` of :data:`EXPORTABLE`), dense, by name.
 
-    Each is built from fresh SX inputs named as the original's (``x, tau`` and ``x0, tau,
-    dt``); the Jacobians are those of :attr:`SphereRobot.f` and :attr:`SphereRobot.F`,
-    named ``jac_<output>_<input>`` as ``Function.jacobian`` names them.
+    Each is built from fresh SX inputs named as the original's (``x, tau, p`` and ``x0, tau,
+    dt, p``); the Jacobians are those of :attr:`SphereRobot.f` and :attr:`SphereRobot.F` by
+    every input but ``p``, named ``jac_<output>_<input>`` as ``Function.jacobian`` names them.
     """
+    unknown = [n for n in names if n not in EXPORTABLE]
+    if unknown or not names:
+        raise ValueError(f"functions {list(unknown) or 'none'} cannot be exported; allowed: "
+                         f"{', '.join(EXPORTABLE)}")
     out: dict[str, ca.Function] = {}
     for short, fn in (("f", robot.f), ("F", robot.F)):
         args = [ca.SX.sym(fn.name_in(i), fn.sparsity_in(i)) for i in range(fn.n_in())]
         (res,) = fn.call(args)
         name_out = fn.name_out(0)
-        out[_PREFIX + short] = ca.Function(_PREFIX + short, args, [ca.densify(res)],
-                                           fn.name_in(), [name_out])
-        jacs = [ca.densify(ca.jacobian(res, a)) for a in args]
-        out[_PREFIX + "jac_" + short] = ca.Function(
-            _PREFIX + "jac_" + short, args, jacs, fn.name_in(),
-            [f"jac_{name_out}_{fn.name_in(i)}" for i in range(fn.n_in())])
+        if short in names:
+            out[_PREFIX + short] = ca.Function(_PREFIX + short, args, [ca.densify(res)],
+                                               fn.name_in(), [name_out])
+        if "jac_" + short in names:
+            jacs = [ca.densify(ca.jacobian(res, a)) for a in args[:-1]]
+            out[_PREFIX + "jac_" + short] = ca.Function(
+                _PREFIX + "jac_" + short, args, jacs, fn.name_in(),
+                [f"jac_{name_out}_{fn.name_in(i)}" for i in range(fn.n_in() - 1)])
     return out
 
 
@@ -94,6 +106,8 @@ def _readme(robot: SphereRobot, functions: dict[str, ca.Function], preset: str) 
         f"State x ({robot.nx}): " + ", ".join(robot.state_names),
         f"Control tau ({robot.nu}), motor torques [N m]: " + ", ".join(robot.control_names),
         "dt: the step length of F [s] (scalar).",
+        f"p ({robot.np}), the parameters: " + ", ".join(robot.param_names)
+        + " (slope and heading in rad); the preset's values are in manifest.json (p_default).",
         "",
         "Functions (all inputs and outputs dense; matrices column-major):",
     ]
@@ -123,7 +137,7 @@ def _readme(robot: SphereRobot, functions: dict[str, ca.Function], preset: str) 
         "  casadi_int n_arg, n_res, n_iw, n_w;",
         "  sphererobot_f_work(&n_arg, &n_res, &n_iw, &n_w);",
         "  /* allocate arg[n_arg], res[n_res], iw[n_iw], w[n_w] */",
-        "  arg[0] = x; arg[1] = tau; res[0] = xdot;",
+        "  arg[0] = x; arg[1] = tau; arg[2] = p; res[0] = xdot;",
         "  int mem = sphererobot_f_checkout();",
         "  sphererobot_f(arg, res, iw, w, mem);",
         "  sphererobot_f_release(mem);",
@@ -135,7 +149,7 @@ def _readme(robot: SphereRobot, functions: dict[str, ca.Function], preset: str) 
 
 
 def export(out_dir: str | Path, *, preset: str = "paper", orientation: Orientation = "quaternion",
-           substeps: int = 2) -> ExportResult:
+           substeps: int = 2, functions: tuple[str, ...] = EXPORTABLE) -> ExportResult:
     """Write the robot's ``f``, ``F`` and their Jacobians as C code and ``.casadi`` files.
 
     Parameters
@@ -144,6 +158,8 @@ def export(out_dir: str | Path, *, preset: str = "paper", orientation: Orientati
     preset : ``"paper"`` or ``"prototype"`` (:meth:`RobotParams.preset`).
     orientation : ``"quaternion"`` (state (17)) or ``"euler"`` (state (16)).
     substeps : RK4 sub-steps of the discrete step ``F``.
+    functions : which of :data:`EXPORTABLE` to write (the Jacobians make most of the code:
+        about 3.7 MB of C for all four, against tens of kB for ``f`` alone).
 
     Returns
     -------
@@ -155,7 +171,8 @@ def export(out_dir: str | Path, *, preset: str = "paper", orientation: Orientati
     robot = SphereRobot(params, orientation, substeps=substeps)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    functions = exported_functions(robot)
+    selected = functions
+    functions = exported_functions(robot, tuple(selected))
 
     gen = ca.CodeGenerator(C_FILE, {"with_header": True})
     for fn in functions.values():
@@ -171,6 +188,7 @@ def export(out_dir: str | Path, *, preset: str = "paper", orientation: Orientati
         "nx": robot.nx, "nu": robot.nu, "state_names": list(robot.state_names),
         "control_names": list(robot.control_names), "orientation": robot.orientation,
         "substeps": robot.substeps, "preset": preset, "params": params.to_dict(),
+        "param_names": list(robot.param_names), "p_default": robot.p_default.tolist(),
         "c_source": C_FILE, "c_header": C_FILE.replace(".c", ".h"),
         "casadi_version": ca.__version__,
     }

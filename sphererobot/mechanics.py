@@ -10,6 +10,12 @@ plus the four rail equations. Everything here is expressed in body coordinates; 
 enters only through ``k = R_WB^T e_z``, the world's vertical seen from the body. The 7 x 7 mass
 matrix has the block ``m I_4`` for the rails, which is eliminated by its Schur complement, so the
 only linear system solved at evaluation time is 3 x 3 (symmetric positive definite).
+
+The parameters are symbols (:class:`ModelParams`), so one compiled model serves every design.
+On an inclined floor gravity and the floor normal part: ``k`` is the floor normal seen from the
+body (it fixes the contact point) and ``kg`` the upward vertical (it carries gravity); on a
+level floor they are the same vector and the shell's own weight has no moment about the
+contact point.
 """
 
 from __future__ import annotations
@@ -17,12 +23,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
-import numpy as np
 
+from .floor import FLOOR_PARAM_NAMES
 from .geometry import RAIL_DIRECTIONS
-from .params import RobotParams
+from .params import PARAM_NAMES
 
-__all__ = ["BodyDynamics", "solve_spd3"]
+__all__ = ["BodyDynamics", "ModelParams", "solve_spd3"]
 
 
 def solve_spd3(a, b):
@@ -47,19 +53,59 @@ def solve_spd3(a, b):
 
 
 @dataclass(frozen=True)
-class BodyDynamics:
-    """Body-frame mechanics of the robot for given parameters.
+class ModelParams:
+    """The model's parameters as CasADi expressions (or numbers), read from its ``p`` vector.
 
-    All methods take CasADi expressions: ``k`` the world vertical in body coordinates (3),
-    ``w`` the body angular velocity [rad/s] (3), ``d`` the mass distances [m] (4), ``dd`` their
-    rates [m/s] (4), ``tau`` the motor torques [N m] (4).
+    Fields as :class:`~sphererobot.params.RobotParams` (SI units), ``inertia`` the three
+    principal moments, plus the floor's ``slope`` and ``slope_heading`` [rad].
     """
 
-    params: RobotParams
+    shell_mass: object
+    moving_mass: object
+    radius: object
+    inertia: object  # (3,) principal moments [kg m^2]
+    gravity: object
+    pulley_radius: object
+    motor_damping: object
+    rolling_damping: object
+    rail_min: object
+    rail_max: object
+    torque_limit: object
+    friction_coefficient: object
+    slope: object
+    slope_heading: object
+
+    #: The names of the entries of the vector, in order.
+    names = PARAM_NAMES + FLOOR_PARAM_NAMES
+
+    @classmethod
+    def from_vector(cls, p) -> ModelParams:
+        """Read the parameters from a vector laid out as :attr:`names`."""
+        n = {name: p[i] for i, name in enumerate(cls.names)}
+        inertia = ca.vertcat(n.pop("inertia_xx"), n.pop("inertia_yy"), n.pop("inertia_zz"))
+        return cls(inertia=inertia, **n)
 
     @property
-    def _inertia(self) -> np.ndarray:
-        return np.diag(self.params.shell_inertia)
+    def total_mass(self):
+        """``M + 4 m`` [kg]."""
+        return self.shell_mass + 4 * self.moving_mass
+
+
+@dataclass(frozen=True)
+class BodyDynamics:
+    """Body-frame mechanics of the robot for given (symbolic) parameters.
+
+    All methods take CasADi expressions: ``k`` the floor normal in body coordinates (3),
+    ``kg`` the upward vertical in body coordinates (3; ``k`` on a level floor), ``w`` the body
+    angular velocity [rad/s] (3), ``d`` the mass distances [m] (4), ``dd`` their rates [m/s]
+    (4), ``tau`` the motor torques [N m] (4).
+    """
+
+    params: ModelParams
+
+    @property
+    def _inertia(self):
+        return ca.diag(self.params.inertia)
 
     def mass_offsets(self, d):
         """Mass positions relative to the centre, body frame (3 x 4): ``d_i u_i``, eq. (6)."""
@@ -87,10 +133,14 @@ class BodyDynamics:
             0.5 * p.moving_mass * k_masses
         )
 
-    def potential_energy(self, k, d):
-        """``U`` of eqs. (21)-(23) [J]: heights of the masses above the centre."""
+    def potential_energy(self, kg, d):
+        """``U`` of eqs. (21)-(23) [J]: heights of the masses above the centre.
+
+        The height of the centre itself, which changes only on an inclined floor, is added by
+        the model (it depends on the position, not on the body-frame quantities here).
+        """
         p = self.params
-        heights = ca.mtimes(k.T, self.mass_offsets(d))
+        heights = ca.mtimes(kg.T, self.mass_offsets(d))
         return p.moving_mass * p.gravity * ca.sum2(heights)
 
     def _terms(self, k, w, d, dd):
@@ -106,16 +156,12 @@ class BodyDynamics:
         ]
         return rho_s, rho, c
 
-    def accelerations(self, k, w, d, dd, tau, force=None):
-        """``(w_dot, d_ddot)``: Kane's equations solved (the paper's eq. 15 reduced).
+    def _about_contact(self, k, kg, w, d, dd):
+        """The rigid-body rows about the contact point: ``A_ww`` and its right-hand side.
 
-        Rows for ``w``: angular momentum about the contact point,
-        ``A w_dot + sum m rho_i x u_i d_ddot_i = -w x I w - sum m rho_i x (c_i + g k) - b_r
-        rho_s x v``. Rows for ``d_i``: ``m (u_i x rho_i) . w_dot + m d_ddot_i = -m u_i . (c_i +
-        g k) + tau_i / r - b_m / r^2 d_dot_i`` (PHYSICS.md item 3 for the forces).
-
-        ``force`` (body coordinates, 3) is an external force on the shell at its centre [N],
-        such as a push; it enters the rows for ``w`` as ``rho_s x force``.
+        ``A_ww w_dot = rhs`` is the balance of angular momentum about the contact point with
+        every mass held on its rail; gravity acts along ``-kg`` on the masses and on the
+        shell (whose weight has a moment only on an inclined floor).
         """
         p = self.params
         m, g = p.moving_mass, p.gravity
@@ -123,24 +169,42 @@ class BodyDynamics:
         inertia = self._inertia
         v = self.centre_velocity(k, w)
 
-        def about_contact(x, mass):  # mass * (|x|^2 I - x x^T)
+        def about(x, mass):  # mass * (|x|^2 I - x x^T)
             return mass * (ca.sumsqr(x) * ca.DM.eye(3) - ca.mtimes(x, x.T))
 
+        a_ww = about(rho_s, p.shell_mass) + inertia
+        rhs_w = -ca.cross(w, ca.mtimes(inertia, w)) - p.rolling_damping * ca.cross(rho_s, v)
+        rhs_w -= p.shell_mass * g * ca.cross(rho_s, kg)
+        for i in range(4):
+            a_ww += about(rho[i], m)
+            rhs_w -= m * ca.cross(rho[i], c[i] + g * kg)
+        return a_ww, rhs_w, rho, c
+
+    def accelerations(self, k, kg, w, d, dd, tau, force=None):
+        """``(w_dot, d_ddot)``: Kane's equations solved (the paper's eq. 15 reduced).
+
+        Rows for ``w``: angular momentum about the contact point,
+        ``A w_dot + sum m rho_i x u_i d_ddot_i = -w x I w - sum m rho_i x (c_i + g kg)
+        - M g rho_s x kg - b_r rho_s x v``. Rows for ``d_i``: ``m (u_i x rho_i) . w_dot + m
+        d_ddot_i = -m u_i . (c_i + g kg) + tau_i / r - b_m / r^2 d_dot_i`` (docs/physics.md,
+        item 3, for the forces).
+
+        ``force`` (body coordinates, 3) is an external force on the shell at its centre [N],
+        such as a push; it enters the rows for ``w`` as ``rho_s x force``.
+        """
+        p = self.params
+        m, g = p.moving_mass, p.gravity
+        a_ww, rhs_w, rho, c = self._about_contact(k, kg, w, d, dd)
+        if force is not None:
+            rhs_w += ca.cross(p.radius * k, force)
         # Rail rows: m b_i^T w_dot + m d_ddot_i = f_i with b_i = rho_i x u_i.
         b = [ca.cross(rho[i], RAIL_DIRECTIONS[:, i]) for i in range(4)]
         f = [
-            -m * ca.dot(RAIL_DIRECTIONS[:, i], c[i] + g * k)
+            -m * ca.dot(RAIL_DIRECTIONS[:, i], c[i] + g * kg)
             + tau[i] / p.pulley_radius
             - p.motor_damping / p.pulley_radius**2 * dd[i]
             for i in range(4)
         ]
-        a_ww = about_contact(rho_s, p.shell_mass) + inertia
-        rhs_w = -ca.cross(w, ca.mtimes(inertia, w)) - p.rolling_damping * ca.cross(rho_s, v)
-        if force is not None:
-            rhs_w += ca.cross(rho_s, force)
-        for i in range(4):
-            a_ww += about_contact(rho[i], m)
-            rhs_w -= m * ca.cross(rho[i], c[i] + g * k)
         # Schur complement of the rail block m I_4.
         a_red = a_ww - m * sum(ca.mtimes(b[i], b[i].T) for i in range(4))
         rhs_red = rhs_w - sum(b[i] * f[i] for i in range(4))
@@ -148,37 +212,30 @@ class BodyDynamics:
         d_ddot = ca.vertcat(*[f[i] / m - ca.dot(b[i], w_dot) for i in range(4)])
         return w_dot, d_ddot
 
-    def holding_torque(self, k, w, d, dd):
+    def holding_torque(self, k, kg, w, d, dd):
         """Motor torques that keep every mass at rest on its rail (``d_ddot = 0``) [N m].
 
         With the masses held the robot is one rigid body: ``A w_dot = rhs`` about the contact
-        point, and the rail rows give the cable forces (PHYSICS.md item 5b).
+        point, and the rail rows give the cable forces (docs/physics.md, item 5b).
         """
         p = self.params
         m, g = p.moving_mass, p.gravity
-        rho_s, rho, c = self._terms(k, w, d, dd)
-        inertia = self._inertia
-        v = self.centre_velocity(k, w)
-        a_ww = p.shell_mass * (ca.sumsqr(rho_s) * ca.DM.eye(3) - ca.mtimes(rho_s, rho_s.T))
-        a_ww += inertia
-        rhs_w = -ca.cross(w, ca.mtimes(inertia, w)) - p.rolling_damping * ca.cross(rho_s, v)
-        for i in range(4):
-            a_ww += m * (ca.sumsqr(rho[i]) * ca.DM.eye(3) - ca.mtimes(rho[i], rho[i].T))
-            rhs_w -= m * ca.cross(rho[i], c[i] + g * k)
+        a_ww, rhs_w, rho, c = self._about_contact(k, kg, w, d, dd)
         w_dot = solve_spd3(a_ww, rhs_w)
         forces = [
             m * ca.dot(ca.cross(rho[i], RAIL_DIRECTIONS[:, i]), w_dot)
-            + m * ca.dot(RAIL_DIRECTIONS[:, i], c[i] + g * k)
+            + m * ca.dot(RAIL_DIRECTIONS[:, i], c[i] + g * kg)
             + p.motor_damping / p.pulley_radius**2 * dd[i]
             for i in range(4)
         ]
         return p.pulley_radius * ca.vertcat(*forces)
 
-    def contact_force(self, k, w, d, dd, w_dot, d_ddot):
+    def contact_force(self, k, kg, w, d, dd, w_dot, d_ddot):
         """Force of the floor on the shell at the contact, body coordinates (3) [N].
 
-        Newton's law for the whole robot: ``F = M a_s + sum m a_i + (M + 4 m) g k + b_r v``;
-        its tangential part is the paper's multipliers (PHYSICS.md item 8).
+        Newton's law for the whole robot: ``F = M a_s + sum m a_i + (M + 4 m) g kg + b_r v``;
+        its part along ``k`` is the normal force, the rest the friction the paper's
+        multipliers carry (docs/physics.md, item 8).
         """
         p = self.params
         m = p.moving_mass
@@ -190,4 +247,4 @@ class BodyDynamics:
             a_i = a_s + ca.cross(w_dot, r[:, i]) + c[i] + RAIL_DIRECTIONS[:, i] * d_ddot[i]
             total += m * a_i
         v = self.centre_velocity(k, w)
-        return total + p.total_mass * p.gravity * k + p.rolling_damping * v
+        return total + p.total_mass * p.gravity * kg + p.rolling_damping * v

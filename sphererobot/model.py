@@ -15,10 +15,11 @@ from .geometry import (
     quaternion_rotation,
     rotation_to_quaternion,
 )
-from .mechanics import BodyDynamics
+from .floor import Floor, up_direction
+from .mechanics import BodyDynamics, ModelParams
 from .params import RobotParams
 
-__all__ = ["Orientation", "RollingConsistencyWarning", "SphereRobot"]
+__all__ = ["Orientation", "ParametricFunction", "RollingConsistencyWarning", "SphereRobot"]
 
 log = logging.getLogger(__name__)
 
@@ -57,18 +58,54 @@ def _euler_world_rates(phi, theta, rates):
     )
 
 
+class ParametricFunction(ca.Function):
+    """A ``casadi.Function`` whose last input, the parameter vector ``p``, has a default.
+
+    Called with ``p`` left out (positionally or by name) it uses the values it was made with,
+    so ``robot.f(x, tau)`` is ``robot.f(x, tau, robot.p_default)``. Everything else (``map``,
+    ``jacobian``, ``expand``, code generation, calls from other CasADi code) is the plain
+    Function with ``p`` as an ordinary input (``map`` keeps the default, repeated).
+    """
+
+    def __init__(self, fn: ca.Function, default) -> None:
+        super().__init__(fn)
+        self.p_default = ca.DM(default)
+        self._p_name = fn.name_in(fn.n_in() - 1)
+
+    def __call__(self, *args, **kwargs):
+        if args and not kwargs and len(args) == self.n_in() - 1:
+            args = (*args, self.p_default)
+        elif kwargs and not args and self._p_name not in kwargs:
+            kwargs = {**kwargs, self._p_name: self.p_default}
+        return super().__call__(*args, **kwargs)
+
+    def map(self, *args, **kwargs) -> ParametricFunction:
+        """``Function.map`` keeping the default ``p`` (one column, repeated by the map)."""
+        return ParametricFunction(super().map(*args, **kwargs), self.p_default)
+
+
+def _rebuild(params, orientation, substeps, floor):
+    return SphereRobot(params, orientation, substeps=substeps, floor=floor)
+
+
 class SphereRobot:
     """The spherical robot with four cable-driven masses, as CasADi Functions.
 
     The model is built once, in SX, when the object is made. The rolling constraint is built
-    into the state (PHYSICS.md item 6): the state holds the coordinates and the independent
+    into the state (docs/physics.md, item 6): the state holds the coordinates and the independent
     velocities only, and ``xdot, ydot`` follow from eqs. (24)-(25).
+
+    The physical parameters are an input of every Function (the last, ``p``, laid out as
+    :attr:`param_names`: the fields of :class:`RobotParams` and the floor's slope and
+    heading), so one compiled model serves every design; left out, ``p`` is this robot's own
+    (:attr:`p_default`). A robot pickles as its recipe (parameters, orientation, sub-steps,
+    floor) and is rebuilt on loading.
 
     Parameters
     ----------
     params : RobotParams
         Physical parameters.
-    orientation : {"euler", "quaternion"}
+    orientation : {"quaternion", "euler"}
         ``"euler"``: the paper's z-x'-z'' angles, state (16)
         ``[phi, theta, psi, x, y, d1..d4, phi_dot, theta_dot, psi_dot, d1_dot..d4_dot]``;
         singular where ``sin(theta) = 0`` (rail 1 vertical). ``"quaternion"``: a unit
@@ -76,26 +113,37 @@ class SphereRobot:
         ``[qw, qx, qy, qz, x, y, d1..d4, wx, wy, wz, d1_dot..d4_dot]``; singularity-free.
     substeps : int
         RK4 sub-steps of the discrete step :attr:`F`.
+    floor : Floor, optional
+        The floor (default level). ``x, y`` are coordinates in the floor plane.
 
     Attributes
     ----------
     f : casadi.Function
-        ``(x, tau) -> xdot``, the continuous dynamics; ``tau`` the four motor torques [N m].
+        ``(x, tau, p) -> xdot``, the continuous dynamics; ``tau`` the four motor torques [N m].
+        The Euler form returns NaN where ``sin(theta) = 0`` (its singularity).
     F : casadi.Function
-        ``(x0, tau, dt) -> xf``, one RK4 step of length ``dt`` [s] with ``substeps`` sub-steps,
-        torques held constant, named like ``casadi.integrator``.
-    position, rotation, mass_positions, energy, rolling_residual, holding_torque : casadi.Function
-        Functions of the state ``x``: the centre's ``(x, y)`` [m]; the body-to-world rotation
-        (3 x 3); the masses' world positions (3 x 4) [m]; the total energy ``K + U`` [J]; the
-        residuals of eqs. (24)-(25) [m/s]; the torques that hold every mass still [N m].
+        ``(x0, tau, dt, p) -> xf``, one RK4 step of length ``dt`` [s] with ``substeps``
+        sub-steps, torques held constant, named like ``casadi.integrator``.
+    position, rotation, mass_positions : casadi.Function
+        Kinematics of the state ``x`` (no parameters): the centre's ``(x, y)`` in the floor
+        plane [m]; the body-to-floor rotation (3 x 3); the masses' positions (3 x 4) [m]
+        relative to the floor point below the origin, the centre at height 0.
+    energy, rolling_residual, holding_torque, centre_velocity : casadi.Function
+        ``(x, p)``: the total energy ``K + U`` [J] (with the centre's height on a slope); the
+        residuals of eqs. (24)-(25) [m/s]; the torques that hold every mass still [N m]; the
+        centre's velocity in the floor plane from rolling, eqs. (24)-(25) [m/s].
     contact_force : casadi.Function
-        ``(x, tau) -> (friction, normal)``: the floor's tangential force (2) and normal force
-        (1) on the shell [N].
+        ``(x, tau, p) -> (friction, normal)``: the floor's tangential force (2, floor plane)
+        and normal force (1) on the shell [N].
+    motor_power : casadi.Function
+        ``(x, tau, p) -> power``: the motors' mechanical power [W].
+    param_names : tuple of str
+        Names of the entries of ``p``; the floor's ``slope, slope_heading`` are in rad.
     """
 
     def __init__(
-        self, params: RobotParams | None = None, orientation: Orientation = "euler", *,
-        substeps: int = 2,
+        self, params: RobotParams | None = None, orientation: Orientation = "quaternion", *,
+        substeps: int = 2, floor: Floor | None = None,
     ) -> None:
         if orientation not in _ORIENTATIONS:
             raise ValueError(
@@ -106,9 +154,14 @@ class SphereRobot:
         self.params = params if params is not None else RobotParams.paper()
         if not isinstance(self.params, RobotParams):
             raise ValueError(f"params={params!r} must be a RobotParams")
+        self.floor = Floor() if floor is None else floor
+        if not isinstance(self.floor, Floor):
+            raise ValueError(f"floor={floor!r} must be a Floor")
         self.orientation: Orientation = orientation
         self.substeps = int(substeps)
-        self._mech = BodyDynamics(self.params)
+        self.param_names: tuple[str, ...] = ModelParams.names
+        self.np = len(self.param_names)
+        self.p_default = self.parameter_vector()
         if orientation == "euler":
             self.state_names = ("phi", "theta", "psi", "x", "y", *_D,
                                 "phi_dot", "theta_dot", "psi_dot", *_DD)
@@ -118,6 +171,20 @@ class SphereRobot:
         self.nx = len(self.state_names)
         self.nu = 4
         self._build()
+
+    def parameter_vector(self, params: RobotParams | None = None,
+                         floor: Floor | None = None) -> np.ndarray:
+        """The model's ``p`` for ``params`` and ``floor`` (default: this robot's own)."""
+        params = self.params if params is None else params
+        floor = self.floor if floor is None else floor
+        if not isinstance(params, RobotParams):
+            raise ValueError(f"params={params!r} must be a RobotParams")
+        if not isinstance(floor, Floor):
+            raise ValueError(f"floor={floor!r} must be a Floor")
+        return np.concatenate([params.to_vector(), floor.to_vector()])
+
+    def __reduce__(self):
+        return _rebuild, (self.params, self.orientation, self.substeps, self.floor)
 
     # -- state layout ------------------------------------------------------------------------
     def index(self, name: str) -> int:
@@ -152,14 +219,23 @@ class SphereRobot:
         k = rot[2, :].T  # world vertical in body coordinates
         return rot, k, w, d, dd
 
+    def _fn(self, name, inputs, outputs, names_in, names_out) -> ParametricFunction:
+        """A named Function of the model whose last input is ``p``, defaulting to ours."""
+        return ParametricFunction(ca.Function(name, inputs, outputs, names_in, names_out),
+                                  self.p_default)
+
     def _build(self) -> None:
-        mech = self._mech
-        R = self.params.radius
         x = ca.SX.sym("x", self.nx)
         tau = ca.SX.sym("tau", 4)
+        p = ca.SX.sym("p", self.np)
+        mp = ModelParams.from_vector(p)
+        mech = self._mech = BodyDynamics(mp)
+        R = mp.radius
         rot, k, w, d, dd = self._split(x)
+        up = up_direction(mp.slope, mp.slope_heading)
+        kg = ca.mtimes(rot.T, up)  # the upward vertical seen from the body
         w_world = ca.mtimes(rot, w)
-        w_dot, d_ddot = mech.accelerations(k, w, d, dd, tau)
+        w_dot, d_ddot = mech.accelerations(k, kg, w, d, dd, tau)
         vxy = R * ca.vertcat(w_world[1], -w_world[0])  # eqs. (24)-(25)
 
         if self.orientation == "euler":
@@ -177,46 +253,51 @@ class SphereRobot:
             # Rolling from an independent path: world angular velocity as the derivative of R.
             omega_hat = ca.mtimes(ca.jtimes(ca.vec(rot), q, q_dot).reshape((3, 3)), rot.T)
             residual = vxy - R * ca.vertcat(omega_hat[0, 2], -omega_hat[2, 1])
-        self.f = ca.Function("f", [x, tau], [xdot], ["x", "tau"], ["xdot"])
+        self.f = self._fn("f", [x, tau, p], [xdot], ["x", "tau", "p"], ["xdot"])
 
         pos = mech.mass_offsets(d)
-        world_masses = ca.mtimes(rot, pos) + ca.repmat(ca.vertcat(x[self.index("x")],
-                                                                  x[self.index("y")], 0), 1, 4)
-        energy = mech.kinetic_energy(k, w, d, dd) + mech.potential_energy(k, d)
-        force_body = mech.contact_force(k, w, d, dd, w_dot, d_ddot)
+        centre = ca.vertcat(x[self.index("x")], x[self.index("y")], 0)
+        world_masses = ca.mtimes(rot, pos) + ca.repmat(centre, 1, 4)
+        # The centre's height changes only on an inclined floor: (M + 4 m) g e_up . centre.
+        energy = mech.kinetic_energy(k, w, d, dd) + mech.potential_energy(kg, d) + (
+            mp.total_mass * mp.gravity * ca.dot(up, centre))
+        force_body = mech.contact_force(k, kg, w, d, dd, w_dot, d_ddot)
         force = ca.mtimes(rot, force_body)
-        xy = ca.vertcat(x[self.index("x")], x[self.index("y")])
-        self.position = ca.Function("position", [x], [xy], ["x"], ["position"])
+        self.position = ca.Function("position", [x], [centre[0:2]], ["x"], ["position"])
+        self.centre_velocity = self._fn("centre_velocity", [x, p], [vxy], ["x", "p"],
+                                        ["velocity"])
         self.rotation = ca.Function("rotation", [x], [rot], ["x"], ["rotation"])
         self.mass_positions = ca.Function("mass_positions", [x], [world_masses], ["x"],
                                           ["mass_positions"])
-        self.energy = ca.Function("energy", [x], [energy], ["x"], ["energy"])
-        self.rolling_residual = ca.Function("rolling_residual", [x], [residual], ["x"],
-                                            ["residual"])
-        self.contact_force = ca.Function("contact_force", [x, tau], [force[0:2], force[2]],
-                                         ["x", "tau"], ["friction", "normal"])
-        self.holding_torque = ca.Function("holding_torque", [x],
-                                          [mech.holding_torque(k, w, d, dd)], ["x"], ["tau"])
-        self.motor_power = ca.Function(
-            "motor_power", [x, tau], [ca.dot(tau, dd) / self.params.pulley_radius],
-            ["x", "tau"], ["power"])
+        self.energy = self._fn("energy", [x, p], [energy], ["x", "p"], ["energy"])
+        self.rolling_residual = self._fn("rolling_residual", [x, p], [residual], ["x", "p"],
+                                         ["residual"])
+        self.contact_force = self._fn("contact_force", [x, tau, p], [force[0:2], force[2]],
+                                      ["x", "tau", "p"], ["friction", "normal"])
+        self.holding_torque = self._fn("holding_torque", [x, p],
+                                       [mech.holding_torque(k, kg, w, d, dd)], ["x", "p"],
+                                       ["tau"])
+        self.motor_power = self._fn("motor_power", [x, tau, p],
+                                    [ca.dot(tau, dd) / mp.pulley_radius],
+                                    ["x", "tau", "p"], ["power"])
         self.F = self.rk4_step(self.substeps)
-        self._x_sym, self._tau_sym = x, tau
+        self._x_sym, self._tau_sym, self._p_sym, self._kg = x, tau, p, kg
 
     def pushed(self) -> ca.Function:
-        """``(x, tau, force) -> xdot``: the dynamics with a horizontal force on the centre.
+        """``(x, tau, force, p) -> xdot``: the dynamics with a force on the centre.
 
-        ``force`` is ``(F_x, F_y)`` in the world frame [N], an external push on the shell at
+        ``force`` is ``(F_x, F_y)`` in the floor plane [N], an external push on the shell at
         its centre (for closed-loop tests); ``f`` is this with ``force = 0``.
         """
-        x, tau = self._x_sym, self._tau_sym
+        x, tau, p, kg = self._x_sym, self._tau_sym, self._p_sym, self._kg
         force = ca.SX.sym("force", 2)
         rot, k, w, d, dd = self._split(x)
         f_body = ca.mtimes(rot.T, ca.vertcat(force, 0))
-        w_dot, d_ddot = self._mech.accelerations(k, w, d, dd, tau, force=f_body)
+        w_dot, d_ddot = self._mech.accelerations(k, kg, w, d, dd, tau, force=f_body)
         nq = self.nx - 7  # coordinates; their rates do not depend on the force
-        xdot = ca.vertcat(self.f(x, tau)[:nq], self._rate_accelerations(x, w_dot), d_ddot)
-        return ca.Function("f_pushed", [x, tau, force], [xdot], ["x", "tau", "force"], ["xdot"])
+        xdot = ca.vertcat(self.f(x, tau, p)[:nq], self._rate_accelerations(x, w_dot), d_ddot)
+        return self._fn("f_pushed", [x, tau, force, p], [xdot], ["x", "tau", "force", "p"],
+                        ["xdot"])
 
     def _rate_accelerations(self, x, w_dot):
         """Time derivative of the state's angular velocity part, from the body ``w_dot``."""
@@ -227,25 +308,27 @@ class SphereRobot:
         e_dot_rates = ca.jtimes(_euler_body_rates(theta, psi, rates), x[1:3], rates[1:3])
         rhs = w_dot - e_dot_rates
         st, ct, sp, cp = ca.sin(theta), ca.cos(theta), ca.sin(psi), ca.cos(psi)
-        phi_dd = (sp * rhs[0] + cp * rhs[1]) / st
+        # At sin(theta) = 0 the angles are singular: NaN there, never a silent inf.
+        phi_dd = ca.if_else(st == 0, np.nan, (sp * rhs[0] + cp * rhs[1]) / st)
         return ca.vertcat(phi_dd, cp * rhs[0] - sp * rhs[1], rhs[2] - ct * phi_dd)
 
     def rk4_step(self, substeps: int) -> ca.Function:
-        """Discrete step ``(x0, tau, dt) -> xf``: ``substeps`` RK4 steps, torques held [N m]."""
+        """Discrete step ``(x0, tau, dt, p) -> xf``: ``substeps`` RK4 steps, torques held."""
         if not isinstance(substeps, (int, np.integer)) or substeps < 1:
             raise ValueError(f"substeps={substeps!r} must be a positive integer")
         x0 = ca.SX.sym("x0", self.nx)
         tau = ca.SX.sym("tau", 4)
         dt = ca.SX.sym("dt")
+        p = ca.SX.sym("p", self.np)
         h = dt / substeps
         xk = x0
         for _ in range(int(substeps)):
-            k1 = self.f(xk, tau)
-            k2 = self.f(xk + h / 2 * k1, tau)
-            k3 = self.f(xk + h / 2 * k2, tau)
-            k4 = self.f(xk + h * k3, tau)
+            k1 = self.f(xk, tau, p)
+            k2 = self.f(xk + h / 2 * k1, tau, p)
+            k3 = self.f(xk + h / 2 * k2, tau, p)
+            k4 = self.f(xk + h * k3, tau, p)
             xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return ca.Function("F", [x0, tau, dt], [xk], ["x0", "tau", "dt"], ["xf"])
+        return self._fn("F", [x0, tau, dt, p], [xk], ["x0", "tau", "dt", "p"], ["xf"])
 
     # -- states ------------------------------------------------------------------------------
     def _check_vector(self, name: str, value, size: int) -> np.ndarray:
@@ -334,7 +417,7 @@ class SphereRobot:
 
         The paper's ``qdot`` holds ``xdot, ydot``; where they break rolling (eqs. 24-25) they are
         replaced by the consistent values and a :class:`RollingConsistencyWarning` says so
-        (PHYSICS.md item 5).
+        (docs/physics.md, item 5).
         """
         q = self._check_vector("q", q, 9)
         qdot = self._check_vector("qdot", qdot, 9)
@@ -358,4 +441,5 @@ class SphereRobot:
         return np.linalg.norm(xs[:, 0:4], axis=1)
 
     def __repr__(self) -> str:
-        return f"SphereRobot(orientation={self.orientation!r}, params={self.params!r})"
+        floor = "" if self.floor.level else f", floor={self.floor!r}"
+        return f"SphereRobot(orientation={self.orientation!r}, params={self.params!r}{floor})"

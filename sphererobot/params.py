@@ -4,9 +4,21 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any
+from typing import Any, ClassVar
 
-__all__ = ["RobotParams"]
+import numpy as np
+
+__all__ = ["PARAM_NAMES", "RobotParams"]
+
+#: The fields of :meth:`RobotParams.to_vector`, in order: every physical quantity of the robot.
+#: All of them are runtime inputs of the compiled model (the ``p`` input of its Functions); none
+#: is structural. The rail range and the torque limit enter plans and controllers as bounds,
+#: set at solve time; the friction coefficient only in the no-slip constraint.
+PARAM_NAMES: tuple[str, ...] = (
+    "shell_mass", "moving_mass", "radius", "inertia_xx", "inertia_yy", "inertia_zz",
+    "gravity", "pulley_radius", "motor_damping", "rolling_damping", "rail_min", "rail_max",
+    "torque_limit", "friction_coefficient",
+)
 
 
 def _check_finite(name: str, value: float) -> float:
@@ -148,6 +160,26 @@ class RobotParams:
         if name not in presets:
             raise ValueError(f"unknown preset {name!r}; allowed: {', '.join(presets)}")
         return presets[name]()
+
+    param_names: ClassVar[tuple[str, ...]] = PARAM_NAMES
+
+    def to_vector(self) -> np.ndarray:
+        """The parameters as a vector in the order of :data:`PARAM_NAMES` (SI units)."""
+        values = self.to_dict()
+        ixx, iyy, izz = values.pop("shell_inertia")
+        values.update(inertia_xx=ixx, inertia_yy=iyy, inertia_zz=izz)
+        return np.array([float(values[n]) for n in PARAM_NAMES])
+
+    @classmethod
+    def from_vector(cls, vector: Any) -> RobotParams:
+        """The inverse of :meth:`to_vector` (validated like any other construction)."""
+        v = np.asarray(vector, dtype=float).ravel()
+        if v.size != len(PARAM_NAMES):
+            raise ValueError(f"a parameter vector has {len(PARAM_NAMES)} entries "
+                             f"({', '.join(PARAM_NAMES)}), got {v.size}")
+        data = dict(zip(PARAM_NAMES, v.tolist()))
+        inertia = (data.pop("inertia_xx"), data.pop("inertia_yy"), data.pop("inertia_zz"))
+        return cls(**data, shell_inertia=inertia)
 
     def replace(self, **changes: Any) -> RobotParams:
         """A copy with some fields changed (validated again)."""

@@ -101,7 +101,7 @@ def _random_inputs(robot: SphereRobot, rng) -> dict[str, np.ndarray]:
         q, position=rng.normal(size=2), d=rng.uniform(p.rail_min, p.rail_max, 4),
         omega_body=rng.normal(size=3), d_dot=0.1 * rng.normal(size=4))
     tau = rng.uniform(-p.torque_limit, p.torque_limit, 4)
-    return {"x": x, "x0": x, "tau": tau, "dt": np.array([0.02])}
+    return {"x": x, "x0": x, "tau": tau, "dt": np.array([0.02]), "p": robot.p_default}
 
 
 def _call_c(exe, fn: ca.Function, inputs: dict) -> list[np.ndarray]:
@@ -147,7 +147,7 @@ def test_export__writes_c_header_casadi_files_readme_and_manifest(exported):
     assert [o["shape"] for o in jac["outputs"]] == [[17, 17], [17, 4], [17, 1]]
     readme = (out / "README.txt").read_text()
     assert "State x (17): qw, qx, qy, qz, x, y, d1" in readme
-    assert "sphererobot_jac_F: (x0[17], tau[4], dt[1]) -> (jac_xf_x0[17x17]" in readme
+    assert "sphererobot_jac_F: (x0[17], tau[4], dt[1], p[16]) -> (jac_xf_x0[17x17]" in readme
     assert "int NAME(const casadi_real** arg" in readme
 
 
@@ -157,8 +157,9 @@ def test_generated_c__matches_the_python_functions_to_1e_12(exported, driver, se
     robot = SphereRobot(RobotParams.prototype(), "quaternion", substeps=2)
     inputs = _random_inputs(robot, rng)
     # The model's own Functions are the reference: f, F, and Function.jacobian() of each.
-    jf = robot.f.jacobian()(inputs["x"], inputs["tau"], 0)
-    jF = robot.F.jacobian()(inputs["x"], inputs["tau"], inputs["dt"], 0)
+    # The exported Jacobians are by every input but the parameters p (the last block).
+    jf = robot.f.jacobian()(inputs["x"], inputs["tau"], inputs["p"], 0)[:-1]
+    jF = robot.F.jacobian()(inputs["x"], inputs["tau"], inputs["dt"], inputs["p"], 0)[:-1]
     expected = {
         "sphererobot_f": [np.array(robot.f(inputs["x"], inputs["tau"]))],
         "sphererobot_F": [np.array(robot.F(inputs["x"], inputs["tau"], inputs["dt"]))],
@@ -202,8 +203,15 @@ def test_export_cli__euler_writes_the_euler_layout(tmp_path, capsys):
     robot = SphereRobot(RobotParams.paper(), "euler", substeps=1)
     x = robot.state_from_euler([0.1, 1.2, 0.3, 0, 0, 0.2, 0.4, 0.6, 0.8],
                                [0.5, -0.2, 0.1, 0, 0, 0, 0])
-    np.testing.assert_allclose(np.array(F(x, [0.1, 0, 0, 0], 0.05)),
+    p = np.array(json.loads((tmp_path / "manifest.json").read_text())["p_default"])
+    np.testing.assert_allclose(np.array(F(x, [0.1, 0, 0, 0], 0.05, p)),
                                np.array(robot.F(x, [0.1, 0, 0, 0], 0.05)), rtol=0, atol=1e-14)
+    # Another design through the same exported F: the parameters are an input.
+    heavy = RobotParams.paper().replace(moving_mass=0.4)
+    other = SphereRobot(heavy, "euler", substeps=1)
+    np.testing.assert_allclose(
+        np.array(F(x, [0.1, 0, 0, 0], 0.05, other.p_default)),
+        np.array(other.F(x, [0.1, 0, 0, 0], 0.05)), rtol=0, atol=1e-14)
     assert "wrote" in capsys.readouterr().out
 
 

@@ -133,7 +133,7 @@ def test_normal_force__equals_total_weight_plus_mass_accelerations(case):
 
 def test_normal_force__is_weight_at_rest_with_held_equal_masses():
     p = RobotParams.paper()
-    robot = SphereRobot(p)
+    robot = SphereRobot(p, "euler")
     x = np.concatenate([[0.3, 1.0, -0.4, 0, 0], [0.5] * 4, np.zeros(7)])
     tau = np.array(robot.holding_torque(x), dtype=float).ravel()
     fric, n = robot.contact_force(x, tau)

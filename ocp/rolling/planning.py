@@ -18,7 +18,9 @@ import casadi as ca
 import numpy as np
 
 from sphererobot import RobotParams, SphereRobot
+from sphererobot.floor import Floor
 from sphererobot.geometry import RAIL_DIRECTIONS
+from sphererobot.mechanics import ModelParams
 
 from ..problem import Problem
 from ..result import OcpResult
@@ -29,9 +31,10 @@ from .references import PathReference
 __all__ = ["PLAN_SOLVERS", "Plan", "Planner", "RollTask", "build_planner", "rest_state",
            "solver_setup"]
 
+Outcome = Literal["solved", "infeasible", "not_converged"]
+
 log = logging.getLogger(__name__)
 
-PlanSolver = Literal["ipopt", "sqp-hpipm", "fatrop", "ipopt-exact"]
 #: The solver set-ups a plan can use; the first is the default.
 PLAN_SOLVERS: tuple[str, ...] = ("ipopt", "sqp-hpipm", "fatrop", "ipopt-exact")
 
@@ -182,9 +185,13 @@ class RollTask:
 
 
 def rest_state(robot: SphereRobot, position=(0.0, 0.0), d=None,
-               rail_range: tuple[float, float] | None = None) -> np.ndarray:
-    """At rest, rail 1 straight up, the masses balanced at the middle of ``rail_range``."""
-    p = robot.params
+               rail_range: tuple[float, float] | None = None,
+               params: RobotParams | None = None) -> np.ndarray:
+    """At rest, rail 1 straight up, the masses balanced at the middle of ``rail_range``.
+
+    ``rail_range`` defaults to the rails of ``params`` (default: the robot's).
+    """
+    p = robot.params if params is None else params
     lo, hi = rail_range or (p.rail_min, p.rail_max)
     d = [0.5 * (lo + hi)] * 4 if d is None else d
     return robot.state_from_rotation(np.eye(3), position=position, d=d) if \
@@ -192,16 +199,47 @@ def rest_state(robot: SphereRobot, position=(0.0, 0.0), d=None,
             [0.0, math.pi / 2, 0.0, *position, *d], [0.0] * 7)
 
 
-def com_offset(robot: SphereRobot, x):
-    """Horizontal offset of the moving masses' centre from the shell centre (world) [m]."""
+def com_offset(robot: SphereRobot, x, theta=None):
+    """Offset of the centre of mass from the shell centre in the floor plane [m].
+
+    ``theta`` is the model's parameter vector (default: the robot's own).
+    """
+    mp = ModelParams.from_vector(robot.p_default if theta is None else theta)
     d = ca.vertcat(*[x[i] for i in robot.rail_indices])
     offset = ca.mtimes(robot.rotation(x), ca.mtimes(ca.DM(RAIL_DIRECTIONS), d))
-    return offset[0:2] * robot.params.moving_mass / robot.params.total_mass
+    return offset[0:2] * mp.moving_mass / mp.total_mass
+
+
+def balance_residual(robot: SphereRobot, x, theta=None):
+    """How far the robot is from balance at rest: zero when the centre of mass is straight
+    above the contact point (2 components, [m]).
+
+    On a level floor these are the floor-plane components of :func:`com_offset`; on a slope
+    the centre of mass must sit on the vertical through the contact point, which takes an
+    offset uphill of the centre.
+    """
+    mp = ModelParams.from_vector(robot.p_default if theta is None else theta)
+    d = ca.vertcat(*[x[i] for i in robot.rail_indices])
+    offset = ca.mtimes(robot.rotation(x), ca.mtimes(ca.DM(RAIL_DIRECTIONS), d)) * (
+        mp.moving_mass / mp.total_mass)
+    v = offset + ca.vertcat(0, 0, mp.radius)  # contact point -> centre of mass
+    sa, ca_, sh, ch = (ca.sin(mp.slope), ca.cos(mp.slope), ca.sin(mp.slope_heading),
+                       ca.cos(mp.slope_heading))
+    # Two unit vectors orthogonal to the vertical: the line of steepest slope and the level
+    # direction across it (on a level floor, the floor's x and y turned by the heading).
+    a = ca.vertcat(ca_ * ch, ca_ * sh, sa)
+    b = ca.vertcat(-sh, ch, 0)
+    return ca.vertcat(ca.dot(v, a), ca.dot(v, b))
 
 
 @dataclass(frozen=True, kw_only=True)
 class Plan:
-    """A planned roll: the solver's result and what it was planned for."""
+    """A planned roll: the solver's result and what it was planned for.
+
+    ``outcome`` tells a failed plan's two kinds apart: ``"infeasible"`` when the robot's
+    physical limits explain the failure (the centre-of-mass bound) or the solver proved
+    infeasibility, ``"not_converged"`` when the solver stopped without either.
+    """
 
     result: OcpResult
     robot_params: RobotParams
@@ -210,6 +248,8 @@ class Plan:
     start: np.ndarray
     message: str = ""
     verify: dict = field(default_factory=dict)
+    outcome: Outcome = "solved"
+    floor: Floor = field(default_factory=Floor)
 
     @property
     def success(self) -> bool:
@@ -229,6 +269,7 @@ class Plan:
             "horizon_s": float(r.t[-1]), "intervals": self.task.intervals,
             "substeps": self.task.substeps, "minimum_time": self.task.minimum_time,
             "no_slip": self.task.no_slip, "start": self.start, "verify": self.verify,
+            "outcome": self.outcome, "floor": self.floor.to_dict(),
         }
 
 
@@ -265,6 +306,10 @@ class Planner:
     solver: object
     waypoint_nodes: tuple[int, ...]
 
+    def __reduce__(self):
+        # A recipe: rebuilt where it is unpickled (the compiled step comes from the cache).
+        return build_planner, (self.robot, self.task, self.solver_name)
+
     def refs(self) -> np.ndarray | None:
         """The path's positions at the nodes (path following), else ``None``."""
         if self.task.path is None:
@@ -272,7 +317,7 @@ class Planner:
         t = np.linspace(0.0, self.task.horizon, self.task.intervals + 1)
         return self.task.path.position(t)
 
-    def initial_guess(self, x0: np.ndarray) -> np.ndarray:
+    def initial_guess(self, x0: np.ndarray, params: RobotParams | None = None) -> np.ndarray:
         """A rolling guess: the centre on the straight segments, the shell turning with it."""
         tr, robot, task = self.transcription, self.robot, self.task
         N = task.intervals
@@ -292,7 +337,7 @@ class Planner:
         if robot.orientation == "quaternion":
             # Rolling by dp turns the shell by |dp| / R about e_z x dp.
             q = np.array(x0[0:4], dtype=float)
-            R = robot.params.radius
+            R = (params or robot.params).radius
             for k in range(1, N + 1):
                 dp = pos[k] - pos[k - 1]
                 ang = np.linalg.norm(dp) / R
@@ -304,19 +349,44 @@ class Planner:
         U = np.zeros((N, robot.nu))
         return tr.pack(X, U, task.horizon if task.minimum_time else None)
 
-    def solve(self, x0=None, *, warm_start: OcpResult | None = None) -> Plan:
-        """Plan from ``x0`` (default: at rest at the origin)."""
+    def bounds(self, params: RobotParams) -> dict:
+        """The NLP's bounds for a design: its rail range (with the task's margin) and torque
+        limit, unless the task fixes them."""
+        lo, hi = _rail_bounds(params, self.task)
+        nx = self.robot.nx
+        lbx, ubx = np.full(nx, -np.inf), np.full(nx, np.inf)
+        lbx[self.robot.rail_indices], ubx[self.robot.rail_indices] = lo, hi
+        tl = self.task.torque_limit if self.task.torque_limit is not None else \
+            params.torque_limit
+        return self.transcription.bounds(lbx=lbx, ubx=ubx, lbu=np.full(4, -tl),
+                                         ubu=np.full(4, tl))
+
+    def solve(self, x0=None, *, warm_start: OcpResult | None = None,
+              params: RobotParams | None = None, floor: Floor | None = None) -> Plan:
+        """Plan from ``x0`` (default: at rest at the origin).
+
+        ``params`` and ``floor`` plan for another design or floor with the same built solver
+        (no rebuild, no compile; default: the robot's own). The rail range and torque limit
+        come from ``params`` unless the task fixes them.
+        """
         robot, task = self.robot, self.task
-        x0 = rest_state(robot, rail_range=_rail_bounds(robot, task)) if x0 is None else \
-            np.asarray(x0, dtype=float)
-        guess = None if warm_start is not None else self.initial_guess(x0)
+        params = robot.params if params is None else params
+        floor = robot.floor if floor is None else floor
+        theta = robot.parameter_vector(params, floor)
+        x0 = rest_state(robot, rail_range=_rail_bounds(params, task), params=params) \
+            if x0 is None else np.asarray(x0, dtype=float)
+        guess = None if warm_start is not None else self.initial_guess(x0, params)
+        bounds = None if params == robot.params else self.bounds(params)
         result = self.solver.solve(x0, refs=self.refs(), initial_guess=guess,
-                                   warm_start=warm_start)
-        message = "" if result.success else infeasibility_message(robot, task, x0, result)
-        if message:
+                                   warm_start=warm_start, params=theta, bounds=bounds)
+        outcome: Outcome = "solved"
+        message = ""
+        if not result.success:
+            message, infeasible = infeasibility_message(robot, task, x0, result, params)
+            outcome = "infeasible" if infeasible else "not_converged"
             log.warning(message)
-        return Plan(result=result, robot_params=robot.params, orientation=robot.orientation,
-                    task=task, start=x0, message=message)
+        return Plan(result=result, robot_params=params, orientation=robot.orientation,
+                    task=task, start=x0, message=message, outcome=outcome, floor=floor)
 
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -324,8 +394,8 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                            a[0] * b[1:] + b[0] * a[1:] + np.cross(a[1:], b[1:])])
 
 
-def _rail_bounds(robot: SphereRobot, task: RollTask) -> tuple[float, float]:
-    p = robot.params
+def _rail_bounds(params: RobotParams, task: RollTask) -> tuple[float, float]:
+    p = params
     lo, hi = task.rail_range or (p.rail_min, p.rail_max)
     lo, hi = max(lo, p.rail_min + task.rail_margin), min(hi, p.rail_max - task.rail_margin)
     if lo >= hi:
@@ -355,26 +425,70 @@ def max_acceleration(params: RobotParams, rail_range: tuple[float, float]) -> fl
     return params.total_mass * params.gravity * delta * params.radius / inertia
 
 
+def path_length(start, task: RollTask) -> float:
+    """Length of the task's path [m]: through its waypoints to its end point."""
+    pts = np.array([start, *task.waypoints, task.end_point], dtype=float)
+    return float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+
+
+#: Fraction of the instantaneous acceleration cap (:func:`max_acceleration`) that a rest-to-rest
+#: plan sustains on average: the masses take time to shift the centre of mass and must shift
+#: it back to end balanced. Measured on the paper preset (2.7 m is the most in 4 s on
+#: 0 <= d <= 0.9, i.e. 0.64 of the cap); 0.5 keeps the estimate on the safe side.
+SUSTAINED_ACCELERATION = 0.5
+
+
+def least_horizon(params: RobotParams, rail_range: tuple[float, float],
+                  length: float) -> float:
+    """An estimate of the shortest rest-to-rest roll over ``length`` metres [s].
+
+    Bang-bang at the sustained acceleration ``SUSTAINED_ACCELERATION * a_max``:
+    ``2 sqrt(s / a)``; ``inf`` where gravity gives no acceleration.
+    """
+    a = SUSTAINED_ACCELERATION * max_acceleration(params, rail_range)
+    if not a > 0:
+        return math.inf
+    return 2.0 * math.sqrt(max(length, 0.0) / a)
+
+
 def infeasibility_message(robot: SphereRobot, task: RollTask, x0: np.ndarray,
-                          result: OcpResult) -> str:
-    """Why a plan failed, in terms of the robot's physical limits where they explain it."""
-    p = robot.params
-    rails = _rail_bounds(robot, task)
+                          result: OcpResult, params: RobotParams | None = None
+                          ) -> tuple[str, bool]:
+    """Why a plan failed, and whether the robot's physical limits explain it.
+
+    Uses the actual path (through the waypoints) and says the least horizon that the
+    centre-of-mass bound allows, so the user knows which horizon could work.
+    """
+    p = robot.params if params is None else params
+    rails = _rail_bounds(p, task)
     start = x0[[robot.index("x"), robot.index("y")]]
-    dist = float(np.linalg.norm(np.asarray(task.end_point) - start))
+    dist = path_length(start, task)
     T = task.max_horizon if task.minimum_time else task.horizon
-    a_need = 4 * dist / T**2
     a_max = max_acceleration(p, rails)
     delta = max_com_offset(p, rails)
-    text = (f"no plan found (solver status: {result.status}). Reaching "
-            f"({task.end_point[0]:g}, {task.end_point[1]:g}) m, {dist:.3g} m away, "
-            f"rest to rest in {T:g} s needs a mean acceleration of at least {a_need:.3g} m/s^2; "
-            f"the centre of mass can shift at most {delta / p.radius:.3f} R from the centre, "
-            f"which caps the acceleration near {a_max:.3g} m/s^2 ({a_max / p.gravity:.3f} g)")
-    if a_need > 0.5 * a_max:
-        text += ": the target is likely beyond what the robot can do in that time"
-    return "infeasible: " + text if result.status.lower().find("infeasible") >= 0 or \
-        a_need > 0.5 * a_max else text
+    t_min = least_horizon(p, rails, dist)
+    status = result.status
+    solver_says = "infeasible" in status.lower()
+    head = f"no plan found (solver status: {status})"
+    if a_max <= 0 or not math.isfinite(t_min):
+        return (f"infeasible: {head}. With gravity {p.gravity:g} m/s^2 the centre of mass "
+                "cannot drive the robot", True)
+    via = f" along the path through {len(task.waypoints)} waypoint(s)" if task.waypoints \
+        else ""
+    text = (f"{head}. The target ({task.end_point[0]:g}, {task.end_point[1]:g}) m is "
+            f"{dist:.3g} m away{via}; the centre of mass can shift at most {delta / p.radius:.3f} R from "
+            f"the centre, which caps the acceleration near {a_max:.3g} m/s^2 (about half of "
+            f"that sustained), so rest to rest it needs about {t_min:.3g} s")
+    beyond = T < t_min
+    if beyond:
+        text += (f": {T:g} s is too short, the target is beyond what this robot can do in "
+                 f"that time (try a horizon of {1.2 * t_min:.2g} s or more)")
+    elif not solver_says:
+        text += (f"; {T:g} s is above that bound, so the solver did not converge rather than "
+                 f"the roll being impossible (try a horizon of {max(1.5 * t_min, 1.25 * T):.3g}"
+                 " s, more intervals, or another --solver)")
+    infeasible = beyond or solver_says
+    return ("infeasible: " + text if infeasible else text), infeasible
 
 
 def default_substeps(params: RobotParams, dt: float) -> int:
@@ -402,7 +516,7 @@ def build_planner(robot: SphereRobot, task: RollTask, solver: str = "ipopt") -> 
             robot.params, task.horizon / task.intervals))
     p = robot.params
     nx, N = robot.nx, task.intervals
-    lo, hi = _rail_bounds(robot, task)
+    lo, hi = _rail_bounds(p, task)
     lbx, ubx = np.full(nx, -np.inf), np.full(nx, np.inf)
     lbx[robot.rail_indices], ubx[robot.rail_indices] = lo, hi
     tl = task.torque_limit if task.torque_limit is not None else p.torque_limit
@@ -419,13 +533,13 @@ def build_planner(robot: SphereRobot, task: RollTask, solver: str = "ipopt") -> 
             parts.append(math.sqrt(2 * task.track_weight) * (ca.vertcat(x[ix], x[iy]) - r))
         return ca.vertcat(*parts)
 
-    def terminal(x, r):
+    def terminal(x, r, theta):
         parts = []
         if task.target is not None or task.rest_at_end:
             # A followed path ends at rest at its end point, like a point-to-point roll.
             parts.append(ca.vertcat(x[ix], x[iy]) - target)
         if task.rest_at_end:
-            parts += [x[vel], com_offset(robot, x)]
+            parts += [x[vel], balance_residual(robot, x, theta)]
         if task.final_orientation is not None:
             if robot.orientation != "quaternion":
                 raise ValueError("final_orientation needs the quaternion form")
@@ -445,21 +559,22 @@ def build_planner(robot: SphereRobot, task: RollTask, solver: str = "ipopt") -> 
             lo_w[k], hi_w[k] = w, w
         rows_lo.append(lo_w)
         rows_hi.append(hi_w)
-        fns.append(lambda x, u: ca.vertcat(x[ix], x[iy]))
+        fns.append(lambda x, u, theta: ca.vertcat(x[ix], x[iy]))
     if task.no_slip:
-        mu = p.friction_coefficient
-        n_min = 0.05 * p.total_mass * p.gravity
-
-        def slip(x, u):
-            friction, normal = robot.contact_force(x, u)
-            return ca.vertcat(mu**2 * normal**2 - ca.sumsqr(friction), normal)
+        def slip(x, u, theta):
+            mp = ModelParams.from_vector(theta)
+            mu = mp.friction_coefficient
+            friction, normal = robot.contact_force(x, u, theta)
+            # Normalised by the weight, so that one bound serves every design.
+            n_rel = normal / (mp.total_mass * mp.gravity)
+            return ca.vertcat(mu**2 * normal**2 - ca.sumsqr(friction), n_rel)
 
         fns.append(slip)
-        rows_lo.append(np.tile([0.0, n_min], (N, 1)))
+        rows_lo.append(np.tile([0.0, 0.05], (N, 1)))
         rows_hi.append(np.full((N, 2), np.inf))
     if fns:
-        def path_fn(x, u):
-            return ca.vertcat(*[fn(x, u) for fn in fns])
+        def path_fn(x, u, r, theta):
+            return ca.vertcat(*[fn(x, u, theta) for fn in fns])
         lbg, ubg = np.hstack(rows_lo), np.hstack(rows_hi)
     problem = Problem(
         model=robot, horizon=task.horizon, intervals=N, lbx=lbx, ubx=ubx,
@@ -494,7 +609,7 @@ def replay(plan: Plan, *, tol: float = 1e-12, params: RobotParams | None = None)
     """
     from sphererobot import simulate
 
-    robot = SphereRobot(params or plan.robot_params, plan.orientation)
+    robot = SphereRobot(params or plan.robot_params, plan.orientation, floor=plan.floor)
     r = plan.result
     sim = simulate(robot, plan.start, r.u, r.t, rtol=tol, atol=tol)
     ix, iy = robot.index("x"), robot.index("y")

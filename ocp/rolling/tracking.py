@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -24,6 +25,7 @@ import casadi as ca
 import numpy as np
 
 from sphererobot import RobotParams, SphereRobot
+from sphererobot.mechanics import ModelParams
 from sphererobot.plant import Plant
 
 from ..closed_loop import Progress, run_loop
@@ -114,12 +116,38 @@ def mismatched(params: RobotParams, fraction: float) -> RobotParams:
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Tracker:
-    """A built tracking controller."""
+    """A built tracking controller.
+
+    The predictor's parameters are given at run time (:func:`track`'s ``predictor_params``),
+    so one tracker serves every design of the same structure (horizon, period, sub-steps).
+    It pickles as its recipe and is rebuilt where it is unpickled, from the compile cache
+    there. Thread safety: a tracker keeps the controller's iterate between steps, so one run
+    at a time may use it; :func:`track` holds :attr:`lock` for the run and refuses a tracker
+    another thread is running (build or unpickle one tracker per thread).
+    """
 
     robot: SphereRobot
     spec: TrackingSpec
     controller: MpcController
-    rail_range: tuple[float, float]
+    rail_range: tuple[float, float] | None
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def __reduce__(self):
+        return build_tracker, (self.robot, self.spec)
+
+    def rails(self, params: RobotParams) -> tuple[float, float]:
+        """The soft rail range for a design: the spec's, or 1 % inside its rails."""
+        if self.spec.rail_range is not None:
+            return self.spec.rail_range
+        return _soft_rails(params)
+
+    def bounds(self, params: RobotParams) -> dict | None:
+        """The QP's bounds for a design's torque limit (``None``: the built ones)."""
+        if self.spec.torque_limit is not None or params.torque_limit == \
+                self.robot.params.torque_limit:
+            return None
+        tl = params.torque_limit
+        return self.controller.transcription.bounds(lbu=[-tl] * 4, ubu=[tl] * 4)
 
     def refs(self, reference: PathReference, t: float) -> np.ndarray:
         """The reference positions and velocities (N+1, 4) at the nodes from time ``t``."""
@@ -127,9 +155,18 @@ class Tracker:
         times = t + s.dt * np.arange(s.intervals + 1)
         return np.hstack([reference.position(times), reference.velocity(times)])
 
-    def warm_up(self, x0: np.ndarray, reference: PathReference, iterations: int = 30) -> None:
+    def warm_up(self, x0: np.ndarray, reference: PathReference, iterations: int = 30, *,
+                params: RobotParams | None = None) -> None:
         """Converge the controller at the start before the loop begins."""
-        self.controller.warm_up(x0, self.refs(reference, 0.0), iterations)
+        params = self.robot.params if params is None else params
+        self.controller.warm_up(x0, self.refs(reference, 0.0), iterations,
+                                params=self.robot.parameter_vector(params),
+                                bounds=self.bounds(params))
+
+
+def _soft_rails(params: RobotParams) -> tuple[float, float]:
+    span = params.rail_max - params.rail_min
+    return params.rail_min + 0.01 * span, params.rail_max - 0.01 * span
 
 
 def tracking_residuals(robot: SphereRobot, spec: TrackingSpec):
@@ -139,25 +176,22 @@ def tracking_residuals(robot: SphereRobot, spec: TrackingSpec):
     residual holds the weighted position and centre-velocity errors, the spin about the
     vertical, the rail speeds and the torques; the cost is half its squared norm.
     """
-    p = robot.params
     ix, iy = robot.index("x"), robot.index("y")
     iw = [robot.index(n) for n in ("wx", "wy", "wz")]
 
-    def centre_velocity(x):
-        w_world = ca.mtimes(robot.rotation(x), x[iw])
-        return p.radius * ca.vertcat(w_world[1], -w_world[0])  # eqs. (24)-(25)
-
-    def stage(x, tau, r):
+    def stage(x, tau, r, theta=None):
+        theta = robot.p_default if theta is None else theta
         spin = ca.mtimes(robot.rotation(x)[2, :], x[iw])
         return ca.vertcat(spec.position_weight * (ca.vertcat(x[ix], x[iy]) - r[0:2]),
-                          spec.velocity_weight * (centre_velocity(x) - r[2:4]),
+                          spec.velocity_weight * (robot.centre_velocity(x, theta) - r[2:4]),
                           spec.velocity_weight * spin,
                           spec.velocity_weight * x[robot.rail_rate_indices],
                           spec.torque_weight * tau)
 
-    def terminal(x, r):
+    def terminal(x, r, theta=None):
+        theta = robot.p_default if theta is None else theta
         return ca.vertcat(spec.terminal_weight * (ca.vertcat(x[ix], x[iy]) - r[0:2]),
-                          spec.velocity_weight * (centre_velocity(x) - r[2:4]))
+                          spec.velocity_weight * (robot.centre_velocity(x, theta) - r[2:4]))
 
     return stage, terminal
 
@@ -169,19 +203,26 @@ def build_tracker(robot: SphereRobot, spec: TrackingSpec | None = None) -> Track
         raise ValueError("tracking needs the quaternion form (the Euler form is singular on "
                          "the way)")
     p = robot.params
-    lo, hi = spec.rail_range or (p.rail_min + 0.01 * (p.rail_max - p.rail_min),
-                                 p.rail_max - 0.01 * (p.rail_max - p.rail_min))
-    if not (p.rail_min <= lo < hi <= p.rail_max):
-        raise ValueError(f"rail_range ({lo}, {hi}) must lie in the rails "
-                         f"[{p.rail_min}, {p.rail_max}] m")
+    if spec.rail_range is not None:
+        lo, hi = spec.rail_range
+        if not (p.rail_min <= lo < hi <= p.rail_max):
+            raise ValueError(f"rail_range ({lo}, {hi}) must lie in the rails "
+                             f"[{p.rail_min}, {p.rail_max}] m")
     tl = spec.torque_limit if spec.torque_limit is not None else p.torque_limit
     rails = robot.rail_indices
     stage, terminal = tracking_residuals(robot, spec)
     sw = math.sqrt(spec.slack_weight)
 
-    def residual(x, u, r):
+    def residual(x, u, r, theta):
+        if spec.rail_range is not None:
+            lo_, hi_ = spec.rail_range
+        else:  # 1 % inside the design's rails, read from the parameters
+            mp = ModelParams.from_vector(theta)
+            span = mp.rail_max - mp.rail_min
+            lo_, hi_ = mp.rail_min + 0.01 * span, mp.rail_max - 0.01 * span
         d = ca.vertcat(*[x[i] for i in rails])
-        return ca.vertcat(stage(x, u, r), sw * (ca.fmax(d - hi, 0) + ca.fmax(lo - d, 0)))
+        return ca.vertcat(stage(x, u, r, theta),
+                          sw * (ca.fmax(d - hi_, 0) + ca.fmax(lo_ - d, 0)))
 
     problem = Problem(
         model=robot, horizon=spec.intervals * spec.dt, intervals=spec.intervals,
@@ -194,7 +235,8 @@ def build_tracker(robot: SphereRobot, spec: TrackingSpec | None = None) -> Track
     # benchmark path) and the same tracking error.
     controller = MpcController(tr, MpcOptions(scheme=spec.scheme, qp_tol=1e-6,
                                               qp_mode="speed_abs"))
-    return Tracker(robot=robot, spec=spec, controller=controller, rail_range=(lo, hi))
+    return Tracker(robot=robot, spec=spec, controller=controller,
+                   rail_range=spec.rail_range or _soft_rails(p))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -263,6 +305,25 @@ class TrackingResult:
         return path
 
 
+def _checked_start(robot: SphereRobot, params: RobotParams, x0) -> np.ndarray:
+    """The start state, refused with a ValueError where the plant could not begin from it."""
+    x0 = np.asarray(x0, dtype=float).ravel()
+    if x0.shape != (robot.nx,) or not np.all(np.isfinite(x0)):
+        raise ValueError(f"x0 must be {robot.nx} finite values, got {x0.tolist()}")
+    qn = float(np.linalg.norm(x0[0:4]))
+    if not 1e-6 < qn < 1e6:
+        raise ValueError(f"x0's quaternion {x0[0:4].tolist()} has norm {qn:.3g}; a rotation "
+                         "needs a non-zero quaternion (normalised here)")
+    x0 = x0.copy()
+    x0[0:4] /= qn
+    tol = 1e-9 * params.radius
+    for i, idx in enumerate(robot.rail_indices):
+        if not params.rail_min - tol <= x0[idx] <= params.rail_max + tol:
+            raise ValueError(f"x0 has d{i + 1}={x0[idx]!r} outside the rail range "
+                             f"[{params.rail_min}, {params.rail_max}] m")
+    return x0
+
+
 def tracking_metrics(error: np.ndarray, step_time: np.ndarray, failures: int) -> dict:
     """RMS and largest tracking error [m], controller time percentiles [s], failures."""
     st = step_time if np.size(step_time) else np.zeros(1)
@@ -278,7 +339,9 @@ def tracking_metrics(error: np.ndarray, step_time: np.ndarray, failures: int) ->
 
 
 def track(tracker: Tracker, reference: PathReference, *, duration: float,
-          plant_params: RobotParams | None = None, x0: np.ndarray | None = None,
+          plant_params: RobotParams | None = None,
+          predictor_params: RobotParams | None = None, plant=None,
+          x0: np.ndarray | None = None,
           noise: float = 0.0, push: tuple[float, float, float] | None = None,
           push_duration: float = 0.1, plant_tol: float = 1e-10, seed: int = 0,
           progress: bool | None = None) -> TrackingResult:
@@ -292,6 +355,13 @@ def track(tracker: Tracker, reference: PathReference, *, duration: float,
         Length of the run [s].
     plant_params : RobotParams, optional
         The plant's parameters (default: the predictor's; see :func:`mismatched`).
+    predictor_params : RobotParams, optional
+        The controller's model parameters (default: the tracker's robot's); set apart from
+        the plant's, so a design or an identified parameter set needs no new tracker.
+    plant : object, optional
+        The plant to control instead of a :class:`~sphererobot.plant.Plant` built from
+        ``plant_params``: anything with ``step(x, tau, dt, force) -> x``, ``impacts`` and
+        ``reset()`` (e.g. a MuJoCo plant).
     x0 : the start (default: at rest at the origin, masses balanced mid-range).
     noise : float
         Standard deviation of the measurement noise on x, y and the mass distances [m].
@@ -306,12 +376,21 @@ def track(tracker: Tracker, reference: PathReference, *, duration: float,
     if not (math.isfinite(noise) and noise >= 0):
         raise ValueError(f"noise={noise!r} must be a finite number >= 0")
     robot, spec = tracker.robot, tracker.spec
-    plant_params = plant_params or robot.params
-    plant = Plant(SphereRobot(plant_params, "quaternion"), tol=plant_tol)
-    x0 = rest_state(robot, rail_range=tracker.rail_range) if x0 is None else np.asarray(x0)
+    predictor_params = robot.params if predictor_params is None else predictor_params
+    plant_params = plant_params or predictor_params
+    if plant is None:
+        plant = Plant(SphereRobot(plant_params, "quaternion", floor=robot.floor), tol=plant_tol)
+    else:
+        plant.reset()
+    rails = tracker.rails(predictor_params)
+    if x0 is None:
+        x0 = rest_state(robot, rail_range=rails, params=predictor_params)
+    x0 = _checked_start(robot, plant_params, x0)
+    theta = robot.parameter_vector(predictor_params)
+    bounds = tracker.bounds(predictor_params)
     rng = np.random.default_rng(seed)
     noisy = [robot.index("x"), robot.index("y"), *robot.rail_indices]
-    tl = spec.torque_limit if spec.torque_limit is not None else robot.params.torque_limit
+    tl = spec.torque_limit if spec.torque_limit is not None else predictor_params.torque_limit
     steps = int(round(duration / spec.dt))
 
     def measure(x):
@@ -321,7 +400,8 @@ def track(tracker: Tracker, reference: PathReference, *, duration: float,
         return y
 
     def control(k, t, y):
-        return tracker.controller.step(y, tracker.refs(reference, t))
+        return tracker.controller.step(y, tracker.refs(reference, t), params=theta,
+                                       bounds=bounds)
 
     def plant_step(x, u, t, dt):
         force = (0.0, 0.0)
@@ -329,20 +409,27 @@ def track(tracker: Tracker, reference: PathReference, *, duration: float,
             force = (push[1], push[2])
         return plant.step(x, u, dt, force)
 
-    tracker.controller.reset()
-    tracker.warm_up(x0, reference)
-    bar = Progress(steps, f"MPC {reference.name}", enabled=progress)
-    loop = run_loop(x0=x0, steps=steps, dt=spec.dt, control=control, plant=plant_step,
-                    measure=measure, saturate=lambda u: np.clip(u, -tl, tl),
-                    progress=bar)
+    if not tracker.lock.acquire(blocking=False):
+        raise RuntimeError("this tracker is running in another thread; a tracker keeps its "
+                           "iterate between steps, so build (or unpickle) one per thread")
+    try:
+        tracker.controller.reset()
+        tracker.warm_up(x0, reference, params=predictor_params)
+        bar = Progress(steps, f"MPC {reference.name}", enabled=progress)
+        loop = run_loop(x0=x0, steps=steps, dt=spec.dt, control=control, plant=plant_step,
+                        measure=measure, saturate=lambda u: np.clip(u, -tl, tl),
+                        progress=bar)
+    finally:
+        tracker.lock.release()
     ix, iy = robot.index("x"), robot.index("y")
     return TrackingResult(
         t=loop.t, x=loop.x, position=loop.x[:, [ix, iy]], reference=reference.position(loop.t),
         tau=loop.u, step_time=loop.step_time, iterations=loop.iterations,
-        success=loop.success, state_names=robot.state_names, params=robot.params.to_dict(),
+        success=loop.success, state_names=robot.state_names,
+        params=predictor_params.to_dict(),
         plant_params=plant_params.to_dict(), scheme=spec.scheme, path=reference.name,
         stopped_early=loop.stopped_early, impacts=plant.impacts,
         settings={"rate_hz": 1.0 / spec.dt, "horizon": spec.intervals,
                   "substeps": spec.substeps, "noise_m": noise, "push": push,
-                  "duration_s": duration, "rail_range": list(tracker.rail_range),
+                  "duration_s": duration, "rail_range": list(rails),
                   "torque_limit": tl})
