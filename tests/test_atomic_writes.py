@@ -90,7 +90,8 @@ def test_plan_cli__a_full_disk_exits_1_with_one_line_and_no_truncated_plan_json(
         main(["plan", "--to", "1,0", "--out", {str(out)!r}])
     """)], capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 1, proc.stderr
-    lines = proc.stderr.strip().splitlines()
+    # A cold compile cache adds its two "compiling ... / compiled ..." lines; nothing else.
+    lines = [ln for ln in proc.stderr.strip().splitlines() if not ln.startswith("compil")]
     assert lines == [f"error: {out / 'plan.json'}: File too large"], proc.stderr
     assert list(out.iterdir()) == []  # no truncated plan.json, no temporaries
 

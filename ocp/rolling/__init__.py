@@ -3,6 +3,7 @@
 Unlike the core of :mod:`ocp`, this subpackage knows the robot (:mod:`sphererobot`).
 """
 
+from ..compile import set_cache_app
 from .planning import PLAN_SOLVERS, Plan, Planner, RollTask, build_planner, replay, rest_state
 from .references import (
     PathReference,
@@ -13,6 +14,9 @@ from .references import (
     line,
     polyline,
 )
+
+# The robot's compiled code is cached under ~/.cache/sphererobot (or $SPHEREROBOT_CACHE).
+set_cache_app("sphererobot")
 
 __all__ = ["PLAN_SOLVERS", "PathReference", "Plan", "Planner", "RollTask", "benchmark_path",
            "build_planner", "circle", "figure_eight", "from_csv", "line", "polyline", "replay",

@@ -26,7 +26,9 @@ import numpy as np
 
 from sphererobot import RobotParams, SphereRobot
 from sphererobot.mechanics import ModelParams
+from sphererobot.io import atomic_path, write_json
 from sphererobot.plant import Plant
+from sphererobot.simulation import check_start
 
 from ..closed_loop import Progress, run_loop
 from ..mpc import MpcController, MpcOptions
@@ -259,6 +261,7 @@ class TrackingResult:
     stopped_early: bool
     impacts: int
     settings: dict = field(default_factory=dict)
+    stop_reason: str | None = None
 
     @property
     def tracking_error(self) -> np.ndarray:
@@ -272,6 +275,7 @@ class TrackingResult:
             "steps": int(self.tau.shape[0]),
             "end_stop_impacts": int(self.impacts),
             "stopped_early": bool(self.stopped_early),
+            "stop_reason": self.stop_reason,
         }
 
     def to_json(self) -> dict:
@@ -287,41 +291,17 @@ class TrackingResult:
         """Write ``.json`` (metrics and arrays) or ``.npz`` by the suffix."""
         path = Path(path)
         if path.suffix == ".json":
-            def default(o):
-                if isinstance(o, np.ndarray):
-                    return o.tolist()
-                if isinstance(o, np.generic):
-                    return o.item()
-                raise TypeError(type(o).__name__)
-            path.write_text(json.dumps(self.to_json(), default=default))
+            write_json(path, self.to_json(), indent=None)
         elif path.suffix == ".npz":
-            np.savez(path, t=self.t, x=self.x, position=self.position, reference=self.reference,
+            with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+                np.savez(fh, t=self.t, x=self.x, position=self.position, reference=self.reference,
                      tau=self.tau, step_time=self.step_time, iterations=self.iterations,
-                     success=self.success, state_names=np.array(self.state_names),
-                     meta=json.dumps({k: v for k, v in self.to_json().items()
-                                      if not isinstance(v, np.ndarray)}, default=str))
+                         success=self.success, state_names=np.array(self.state_names),
+                         meta=json.dumps({k: v for k, v in self.to_json().items()
+                                          if not isinstance(v, np.ndarray)}, default=str))
         else:
             raise ValueError(f"cannot save to {path.name!r}: suffix must be .json or .npz")
         return path
-
-
-def _checked_start(robot: SphereRobot, params: RobotParams, x0) -> np.ndarray:
-    """The start state, refused with a ValueError where the plant could not begin from it."""
-    x0 = np.asarray(x0, dtype=float).ravel()
-    if x0.shape != (robot.nx,) or not np.all(np.isfinite(x0)):
-        raise ValueError(f"x0 must be {robot.nx} finite values, got {x0.tolist()}")
-    qn = float(np.linalg.norm(x0[0:4]))
-    if not 1e-6 < qn < 1e6:
-        raise ValueError(f"x0's quaternion {x0[0:4].tolist()} has norm {qn:.3g}; a rotation "
-                         "needs a non-zero quaternion (normalised here)")
-    x0 = x0.copy()
-    x0[0:4] /= qn
-    tol = 1e-9 * params.radius
-    for i, idx in enumerate(robot.rail_indices):
-        if not params.rail_min - tol <= x0[idx] <= params.rail_max + tol:
-            raise ValueError(f"x0 has d{i + 1}={x0[idx]!r} outside the rail range "
-                             f"[{params.rail_min}, {params.rail_max}] m")
-    return x0
 
 
 def tracking_metrics(error: np.ndarray, step_time: np.ndarray, failures: int) -> dict:
@@ -385,7 +365,7 @@ def track(tracker: Tracker, reference: PathReference, *, duration: float,
     rails = tracker.rails(predictor_params)
     if x0 is None:
         x0 = rest_state(robot, rail_range=rails, params=predictor_params)
-    x0 = _checked_start(robot, plant_params, x0)
+    x0 = check_start(robot, x0)
     theta = robot.parameter_vector(predictor_params)
     bounds = tracker.bounds(predictor_params)
     rng = np.random.default_rng(seed)
@@ -429,7 +409,10 @@ def track(tracker: Tracker, reference: PathReference, *, duration: float,
         params=predictor_params.to_dict(),
         plant_params=plant_params.to_dict(), scheme=spec.scheme, path=reference.name,
         stopped_early=loop.stopped_early, impacts=plant.impacts,
+        stop_reason=loop.stop_reason,
         settings={"rate_hz": 1.0 / spec.dt, "horizon": spec.intervals,
                   "substeps": spec.substeps, "noise_m": noise, "push": push,
+                  "push_duration": push_duration,
                   "duration_s": duration, "rail_range": list(rails),
-                  "torque_limit": tl})
+                  "torque_limit": tl, "plant": type(plant).__name__,
+                  **({"plant_figures": plant.figures()} if hasattr(plant, "figures") else {})})
