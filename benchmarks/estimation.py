@@ -60,7 +60,8 @@ def run_estimation(duration: float, out: Path | None) -> dict:
             from ocp.rolling.estimation_plots import save_estimation_figure
 
             out.mkdir(parents=True, exist_ok=True)
-            save_estimation_figure(r, out / f"estimation_{kind}_{'fix' if est is est_fix else 'nofix'}.png")
+            tag = "fix" if est is est_fix else "nofix"
+            save_estimation_figure(r, out / f"estimation_{kind}_{tag}.png")
     return rows
 
 

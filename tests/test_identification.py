@@ -26,7 +26,8 @@ def _oscillator_log(p_true, K=400, dt=0.02, std=0.01, seed=0):
         "x": x, "p": ca.vertcat(u, p), "ode": model.f(x, u, p)}, 0, dt,
         {"abstol": 1e-12, "reltol": 1e-12})(x0=x, p=ca.vertcat(u, p))["xf"]])
     rng = np.random.default_rng(seed)
-    us = np.sin(np.arange(K) * dt * 3.0)[:, None] + 0.5 * np.sign(np.sin(np.arange(K) * dt))[:, None]
+    tk = np.arange(K) * dt
+    us = (np.sin(3.0 * tk) + 0.5 * np.sign(np.sin(tk)))[:, None]
     xs = [np.zeros(2)]
     for k in range(K):
         xs.append(np.ravel(step(xs[-1], us[k], p_true)))
