@@ -554,14 +554,35 @@ def add_export(sub) -> None:
     p.add_argument("--substeps", type=positive_int("--substeps", LIMITS["export_substeps"]),
                    default=2, help=f"RK4 sub-steps of F (default 2, limit "
                                    f"{LIMITS['export_substeps']})")
+    p.add_argument("--functions", type=_function_list, default=None, metavar="f,F,jac_f,jac_F",
+                   help="which Functions to write, comma-separated (default all four); the "
+                        "Jacobians are most of the C: f alone compiles in about a second, "
+                        "all four take minutes with gcc -O2")
     p.set_defaults(run=run_export)
+
+
+def _function_list(text: str) -> tuple[str, ...]:
+    """An argparse type: a comma-separated subset of the exportable Functions."""
+    from .export import EXPORTABLE
+
+    names = tuple(n.strip() for n in text.split(","))
+    unknown = [n for n in names if n not in EXPORTABLE]
+    if not text.strip() or unknown:
+        raise argparse.ArgumentTypeError(
+            f"unknown function {(unknown or [text])[0]!r}; allowed: {', '.join(EXPORTABLE)} "
+            "(comma-separated)")
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"--functions {text!r} names a function twice")
+    return names
 
 
 def run_export(args) -> int:
     from .export import export
 
+    from .export import EXPORTABLE
+
     manifest = export(args.out, preset=args.preset, orientation=args.orientation,
-                      substeps=args.substeps).manifest
+                      substeps=args.substeps, functions=args.functions or EXPORTABLE).manifest
     print(f"exported {', '.join(manifest['functions'])} ({args.preset} preset, "
           f"{args.orientation}, nx={manifest['nx']}, nu={manifest['nu']}); wrote {args.out}")
     return 0
