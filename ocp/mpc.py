@@ -42,7 +42,7 @@ class MpcOptions:
         One SQP step per period, or a full solve.
     solver : SolverOptions, optional
         For ``"full"``: the NLP solver (default IPOPT, Gauss-Newton when the problem is a
-        least-squares one, at most 20 iterations).
+        least-squares one, at most 100 iterations, tolerance 1e-6).
     qp_iter_max : int
         For ``"rti"``: HPIPM's iteration cap.
     qp_tol : float
