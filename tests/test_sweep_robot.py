@@ -97,7 +97,6 @@ def test_design__feasible_and_infeasible_are_told_apart_and_plans_match_direct_o
 
 
 def test_design__on_a_slope_plans_replay_on_the_slope():
-    pytest.importorskip("sphererobot.floor")
     result = design_sweep(grid={"moving_mass": [0.25]}, targets=[(1.0, 0.0)],
                           slopes=[0.0, 3.0], serial=True)
     flat, slope = result.table.iloc[0], result.table.iloc[1]

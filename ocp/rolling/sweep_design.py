@@ -5,7 +5,6 @@ Part of :mod:`ocp.rolling.sweeps` (see there).
 
 from __future__ import annotations
 
-import inspect
 import itertools
 import math
 from dataclasses import dataclass, field
@@ -13,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sphererobot import RobotParams, SphereRobot
+from sphererobot.floor import Floor
 
 from ..sweep import SweepResult, case_rng, run_sweep, worker_cache
 from .sweeps import PARAM_FIELDS, _raise_if_stopped, params_with
@@ -77,30 +77,22 @@ def design_cases(*, grid: dict | None = None, ranges: dict | None = None,
 
 def plan_outcome(plan) -> str:
     """``feasible``, ``infeasible`` or ``not_converged`` for a :class:`Plan`."""
-    outcome = getattr(plan, "outcome", None)
-    if outcome is None:  # a Plan without ``outcome``: its message says when it is infeasible
-        outcome = "solved" if plan.success else (
-            "infeasible" if plan.message.startswith("infeasible") else "not_converged")
-    return "feasible" if outcome == "solved" else outcome
+    return "feasible" if plan.outcome == "solved" else plan.outcome
 
 
 def _plan_failed(row: dict) -> str | None:
     return None if row.get("outcome") == "feasible" else str(row.get("outcome"))
 
 
-def _solve_takes_params() -> bool:
-    from .planning import Planner
-
-    return "params" in inspect.signature(Planner.solve).parameters
-
-
 @dataclass(frozen=True, kw_only=True)
 class DesignCase:
     """The case function of a design sweep: one plan (and its replay) per case.
 
-    Every target is planned with one planner per structure (horizon, grid, solver): the floor
-    is the same everywhere, so a roll from rest at ``-target`` to the origin is the roll from
-    the origin to ``target`` moved by ``target``; the rows and arrays are moved back.
+    One planner per structure (horizon, grid, RK4 sub-steps, solver) serves every design, floor
+    and target: a design and a floor are the planner's parameters at solve time, and a target
+    is a start, since the floor is the same everywhere: the roll from rest at ``-target`` to
+    the origin is the roll from the origin to ``target`` moved by ``-target`` (the rows and
+    arrays are moved back).
 
     Parameters
     ----------
@@ -127,17 +119,18 @@ class DesignCase:
     timing_columns = ("solve_time_s",)
     array_dims = {"t": ("node",), "position": ("node", "xy"), "tau": ("interval", "motor")}
 
-    def planner(self, params: RobotParams, horizon: float, shared: bool):
-        """This process's planner for the structure (or, without shared builds, the design)."""
+    def planner(self, params: RobotParams, horizon: float):
+        """This process's planner for the structure of ``params``'s plans."""
         from .planning import RollTask, build_planner, default_substeps
 
+        # The sub-steps follow the design's time scale sqrt(R / g): another R or g may need
+        # another structure (one more build, no compile).
         substeps = default_substeps(params, horizon / self.intervals)
         task = RollTask(target=(0.0, 0.0), horizon=horizon, intervals=self.intervals,
                         substeps=substeps, no_slip=self.no_slip)
-        base = RobotParams.preset(self.preset) if shared else params
-        key = ("planner", base, task, self.solver)
-        return worker_cache(key, lambda: build_planner(SphereRobot(base, "quaternion"), task,
-                                                       self.solver))
+        key = ("planner", self.preset, task, self.solver)
+        return worker_cache(key, lambda: build_planner(
+            SphereRobot(RobotParams.preset(self.preset), "quaternion"), task, self.solver))
 
     def __call__(self, case: dict) -> dict:
         from .planning import rest_state
@@ -145,18 +138,14 @@ class DesignCase:
 
         params = params_with(RobotParams.preset(self.preset),
                              {k[2:]: v for k, v in case.items() if k.startswith("p_")})
-        shared = _solve_takes_params()
         target = np.array([case["target_x"], case["target_y"]])
-        planner = self.planner(params, case["horizon_s"], shared)
+        planner = self.planner(params, case["horizon_s"])
         margin = planner.task.rail_margin
         x0 = rest_state(planner.robot, position=tuple(-target),
-                        rail_range=(params.rail_min + margin, params.rail_max - margin))
-        kwargs = {"params": params} if shared else {}
-        if case["slope_deg"]:
-            from sphererobot.floor import Floor  # the inclined floor, where it exists
-
-            kwargs["floor"] = Floor(slope_deg=case["slope_deg"])
-        plan = planner.solve(x0, **kwargs)
+                        rail_range=(params.rail_min + margin, params.rail_max - margin),
+                        params=params)
+        floor = Floor(slope_deg=case["slope_deg"])
+        plan = planner.solve(x0, params=params, floor=floor)
         _raise_if_stopped()
         r = plan.result
         outcome = plan_outcome(plan)
@@ -172,7 +161,7 @@ class DesignCase:
         u, x = np.asarray(r.u), np.asarray(r.x)
         peak = float(np.max(np.abs(u))) if u.size else math.nan
         row.update(peak_torque_nm=peak, torque_use=peak / params.torque_limit,
-                   **_friction_use(planner.robot, params, x, u, kwargs))
+                   **_friction_use(planner.robot, params, floor, x, u))
         if self.trajectories:
             robot = planner.robot
             pos = x[:, [robot.index("x"), robot.index("y")]] + target
@@ -180,19 +169,14 @@ class DesignCase:
         return row
 
 
-def _friction_use(robot: SphereRobot, params: RobotParams, x: np.ndarray, u: np.ndarray,
-                  kwargs: dict) -> dict:
+def _friction_use(robot: SphereRobot, params: RobotParams, floor: Floor, x: np.ndarray,
+                  u: np.ndarray) -> dict:
     """Largest ``|F_t| / (mu N)`` and smallest normal force [N] at the plan's nodes."""
     n = u.shape[0]
     if n == 0:
         return {"friction_use": math.nan, "min_normal_n": math.nan}
-    fn = robot.contact_force
-    args = [x[:n].T, u.T]
-    if fn.n_in() == 3:  # the model takes its parameters as an input
-        args.append(np.tile(robot.parameter_vector(params, kwargs.get("floor")), (n, 1)).T)
-    elif params != robot.params:
-        fn = SphereRobot(params, robot.orientation).contact_force
-    friction, normal = (np.asarray(v) for v in fn.map(n)(*args))
+    theta = np.tile(robot.parameter_vector(params, floor), (n, 1)).T
+    friction, normal = (np.asarray(v) for v in robot.contact_force.map(n)(x[:n].T, u.T, theta))
     normal = normal.ravel()
     mu = params.friction_coefficient
     tangential = np.linalg.norm(friction, axis=0)
@@ -222,8 +206,6 @@ def design_sweep(*, preset: str = "paper", grid: dict | None = None,
     RobotParams.preset(preset)
     cases = design_cases(grid=grid, ranges=ranges, samples=samples, targets=targets,
                          horizons=horizons, slopes=slopes, seed=seed)
-    if any(c["slope_deg"] for c in cases) and not _solve_takes_params():
-        raise ValueError("slopes need a planner that takes the floor at solve time")
     fn = DesignCase(preset=preset, intervals=intervals, solver=solver, no_slip=no_slip,
                     replay=replay, trajectories=trajectories)
     return run_sweep(fn, cases, criterion=_plan_failed, trajectories=trajectories, **sweep)
