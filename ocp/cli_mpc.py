@@ -92,6 +92,14 @@ def add_mpc(sub) -> None:
                    help="a 0.1 s horizontal push on the centre at time T [s, N, N], the force "
                         f"at most {L['push_N']:g} N")
     p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument("--plant", type=choice("plant", ("model", "mujoco")), default="model",
+                   metavar="{model,mujoco}",
+                   help="the simulated robot: model (cvodes on the model's equations, end "
+                        "stops that keep momentum; default) or mujoco (an independent "
+                        "multibody engine, the 'mujoco' extra)")
+    p.add_argument("--friction", type=number("--friction", above=0.0, at_most=10.0),
+                   metavar="MU", help="floor friction of the mujoco plant (default: the "
+                                      "preset's friction_coefficient); it may slip")
     add_common(p)
     p.set_defaults(run=run_mpc)
 
@@ -110,6 +118,13 @@ def _reference(args):
 
 def _check_run(args) -> None:
     """Refuse runs that would do nothing or run for too long."""
+    if getattr(args, "friction", None) is not None and args.plant != "mujoco":
+        raise CliError("--friction needs --plant mujoco (the model's plant rolls without slip)")
+    if getattr(args, "plant", "model") == "mujoco":
+        import importlib.util
+
+        if importlib.util.find_spec("mujoco") is None:
+            raise CliError("--plant mujoco needs MuJoCo: pip install '.[mujoco]'")
     steps = round(args.duration * args.rate)
     if steps < 1:
         raise CliError(f"--duration {args.duration:g} s at --rate {args.rate:g} Hz is no "
@@ -145,7 +160,7 @@ def run_mpc(args) -> int:
           "steps (Ctrl-C stops and writes the run so far)", flush=True)
     result, stop = track_path(tracker, reference, duration=args.duration,
                               mismatch=args.mismatch, noise=args.noise, push=args.push,
-                              seed=args.seed)
+                              seed=args.seed, plant=args.plant, friction=args.friction)
     save_tracking(result, args.out, stop_reason=stop)
     m = result.metrics()
     print(f"tracked {reference.name} for {result.t[-1]:.3g} s ({args.scheme}, built in "

@@ -79,8 +79,11 @@ def add_plan(sub) -> None:
                         "(default: the preset's rail range, see --preset)")
     p.add_argument("--torque-limit", type=positive("--torque-limit"), metavar="T",
                    help="|tau_i| bound [N m] (default: the preset's, see --preset)")
-    p.add_argument("--verify", action="store_true",
-                   help="replay the torques through a cvodes simulation and report the miss")
+    p.add_argument("--verify", nargs="?", const="model", default=None,
+                   type=choice("verify engine", ("model", "mujoco")), metavar="ENGINE",
+                   help="replay the torques open loop and report the miss: on the model with "
+                        "cvodes (--verify or --verify model), or in MuJoCo, an independent "
+                        "multibody engine (--verify mujoco, the 'mujoco' extra)")
     p.set_defaults(run=run_plan)
 
 
@@ -165,11 +168,13 @@ def run_plan(args) -> int:
         if "error" in v:
             print(f"verify: replay failed: {v['error']}")
         else:
-            print(f"verify: replayed end ({v['end_m'][0]:.6g}, {v['end_m'][1]:.6g}) m, "
+            print(f"verify ({v.get('engine', 'model')}): replayed end ({v['end_m'][0]:.6g}, "
+                  f"{v['end_m'][1]:.6g}) m, "
                   f"miss to target {v['miss_to_target_m']:.3g} m, "
                   f"miss to plan {v['miss_to_plan_m']:.3g} m, "
                   f"max deviation {v['max_deviation_m']:.3g} m"
-                  + (f", stopped: {v['stop_reason']}" if v["stop_reason"] else ""))
+                  + (f", stopped: {v['stop_reason']}" if v["stop_reason"] else "")
+                  + (f", slipped {v['slip_time_s']:.3g} s" if v.get("slip_time_s") else ""))
             if v["miss_to_plan_m"] > 1e-2 or v["stop_reason"]:
                 print("warning: open loop the replay leaves the plan (the roll is sensitive to "
                       "small errors); try more --substeps or --intervals, or track the plan "

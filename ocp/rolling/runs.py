@@ -30,19 +30,45 @@ __all__ = ["DemoResult", "build_path_tracker", "plan_roll", "run_demo", "save_pl
 log = logging.getLogger(__name__)
 
 
-def verify_plan(plan: Plan) -> dict:
-    """:func:`~ocp.rolling.planning.replay`, with a failed replay of a failed plan reported as
-    ``{"error": ...}`` (cvodes may give up on the torques of a plan that did not converge)."""
+def replay_in_mujoco(plan: Plan) -> dict:
+    """A plan's torques replayed open loop in MuJoCo (an independent multibody engine), with
+    the figures of :func:`~ocp.rolling.planning.replay` plus the slip."""
+    import numpy as np
+
+    from sphererobot.mujoco import replay_mujoco
+
+    r = plan.result
+    floor = {"slope_deg": plan.floor.slope_deg, "heading_deg": plan.floor.heading_deg}
+    rep = replay_mujoco(plan.start, r.t, r.u, plan.robot_params, **floor)
+    ix, iy = list(r.state_names).index("x"), list(r.state_names).index("y")
+    planned = r.x[:, [ix, iy]]
+    end = rep.position[-1]
+    return {"engine": "mujoco", "end_m": end.tolist(),
+            "miss_to_target_m": float(np.linalg.norm(end - np.asarray(plan.task.end_point))),
+            "miss_to_plan_m": float(np.linalg.norm(end - planned[-1])),
+            "max_deviation_m": float(np.max(np.linalg.norm(rep.position - planned, axis=1))),
+            "stop_reason": None, "slip_time_s": float(rep.slip_time),
+            "max_slip_speed_m_s": float(np.max(rep.slip_speed, initial=0.0)),
+            "end_stop_impacts": int(rep.impacts)}
+
+
+def verify_plan(plan: Plan, engine: str = "model") -> dict:
+    """:func:`~ocp.rolling.planning.replay` (``engine="model"``) or :func:`replay_in_mujoco`,
+    with a failed replay of a failed plan reported as ``{"error": ...}`` (cvodes may give up
+    on the torques of a plan that did not converge)."""
     try:
-        return replay(plan)
+        if engine == "mujoco":
+            return replay_in_mujoco(plan)
+        return {"engine": "model", **replay(plan)}
     except RuntimeError as exc:
         if plan.success:
             raise
         return {"error": " ".join(str(exc).split())}
 
 
-def plan_roll(planner: Planner, *, verify: bool = False) -> tuple[Plan, str | None]:
-    """Plan from rest at the origin with a built planner, and replay the plan if ``verify``.
+def plan_roll(planner: Planner, *, verify: bool | str = False) -> tuple[Plan, str | None]:
+    """Plan from rest at the origin with a built planner, and replay the plan if ``verify``
+    (``True`` or ``"model"``: cvodes on the model; ``"mujoco"``: in MuJoCo).
 
     A SIGINT or SIGTERM (under :func:`ocp.interrupt.catch_signals`) during the solve ends it
     with the solver's last iterate (not converged) and skips the replay.
@@ -56,7 +82,8 @@ def plan_roll(planner: Planner, *, verify: bool = False) -> tuple[Plan, str | No
     stop = interrupt.reason()
     if verify and stop is None:
         try:
-            plan = dataclasses.replace(plan, verify=verify_plan(plan))
+            engine = verify if isinstance(verify, str) else "model"
+            plan = dataclasses.replace(plan, verify=verify_plan(plan, engine))
         except KeyboardInterrupt:
             stop = interrupt.reason() or "interrupted"
     return plan, stop
@@ -97,11 +124,36 @@ def build_path_tracker(params: RobotParams, *, rate: float = 20.0, horizon: int 
     return tracker, time.perf_counter() - start
 
 
+PLANTS = ("model", "mujoco")
+
+
+def make_plant(engine: str, params: RobotParams, *, floor=None, friction: float | None = None):
+    """The plant for a closed loop: ``None`` for the model's own (:class:`Plant`, built by
+    :func:`~ocp.rolling.tracking.track`), or a :class:`sphererobot.mujoco.MujocoPlant` on the
+    same floor with floor friction ``friction`` (default the parameters')."""
+    if engine not in PLANTS:
+        raise ValueError(f"plant {engine!r} is not known; allowed: {', '.join(PLANTS)}")
+    if engine == "model":
+        if friction is not None:
+            raise ValueError("--friction needs --plant mujoco (the model's plant rolls "
+                             "without slip)")
+        return None
+    from sphererobot.mujoco import MujocoPlant
+
+    floor_opts = {} if floor is None else {"slope_deg": floor.slope_deg,
+                                           "heading_deg": floor.heading_deg}
+    return MujocoPlant(params, friction=friction, **floor_opts)
+
+
 def track_path(tracker: Tracker, reference: PathReference, *, duration: float,
                mismatch: float = 0.0, noise: float = 0.0,
                push: tuple[float, float, float] | None = None, seed: int = 0,
-               progress: bool | None = None) -> tuple[TrackingResult, str | None]:
+               progress: bool | None = None, plant: str = "model",
+               friction: float | None = None) -> tuple[TrackingResult, str | None]:
     """Track ``reference`` for ``duration`` seconds against a plant off by ``mismatch``.
+
+    ``plant`` is ``"model"`` (cvodes on the model, end stops that keep momentum) or
+    ``"mujoco"`` (an independent multibody engine, with slip at ``friction``).
 
     Signals are only recorded for the run (:func:`ocp.interrupt.deferred`): the loop ends at
     the next step boundary and keeps what it has.
@@ -113,10 +165,11 @@ def track_path(tracker: Tracker, reference: PathReference, *, duration: float,
     """
     params = tracker.robot.params
     plant_params = mismatched(params, mismatch) if mismatch else params
+    engine = make_plant(plant, plant_params, floor=tracker.robot.floor, friction=friction)
     with interrupt.deferred():
         result = track(tracker, reference, duration=duration, plant_params=plant_params,
                        noise=noise, push=tuple(push) if push else None, seed=seed,
-                       progress=progress)
+                       progress=progress, plant=engine)
     return result, stop_reason_of(result)
 
 
