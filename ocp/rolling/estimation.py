@@ -33,6 +33,7 @@ from sphererobot import RobotParams, SphereRobot
 from sphererobot.geometry import quaternion_rotation
 from sphererobot.plant import Plant
 from sphererobot.sensors import Reading, SensorSpec, Sensors, specific_force
+from sphererobot.simulation import check_start
 
 from ..closed_loop import Progress, run_loop
 from ..estimation import (
@@ -145,6 +146,7 @@ class RobotEstimator:
     model: EstimationModel
     process_noise: np.ndarray
     names: tuple[str, ...]
+    params: RobotParams
 
     def initial_covariance(self) -> np.ndarray:
         """Variances of the initial error state (19)."""
@@ -171,16 +173,21 @@ class RobotEstimator:
 
 def build_robot_estimator(robot: SphereRobot, sensors: SensorSpec | None = None,
                           tuning: EstimatorTuning | None = None, *,
+                          params: RobotParams | None = None,
                           compiled: bool = True) -> RobotEstimator:
-    """Build the estimator's compiled model for ``robot`` (the predictor's parameters)."""
+    """Build the estimator's compiled model for ``robot``.
+
+    ``params`` are the estimator's model parameters (default the robot's: the predictor's).
+    """
     sensors = sensors or SensorSpec()
     tuning = tuning or EstimatorTuning()
     if robot.orientation != "quaternion":
         raise ValueError("the estimator needs the quaternion form of the robot")
-    p = robot.params
+    p = robot.params if params is None else params
+    theta = np.asarray(robot.parameter_vector(p), dtype=float).ravel()
     xa, u = ca.SX.sym("xa", NX), ca.SX.sym("u", 4)
     x, bias = xa[0:17], xa[17:20]
-    xdot = robot.f(x, u)
+    xdot = robot.f(x, u, theta)
 
     class _Augmented:
         nx, nu = NX, 4
@@ -212,7 +219,7 @@ def build_robot_estimator(robot: SphereRobot, sensors: SensorSpec | None = None,
     qc = np.concatenate([[t.attitude_noise] * 3, [t.position_noise] * 2, [t.rail_noise] * 4,
                          [t.rate_noise] * 3, [t.rail_rate_noise] * 4, [bias_q] * 3])
     return RobotEstimator(robot=robot, sensors=sensors, tuning=tuning, model=model,
-                          process_noise=qc, names=tuple(m.name for m in meas))
+                          process_noise=qc, names=tuple(m.name for m in meas), params=p)
 
 
 def _centre_velocity_fn(robot: SphereRobot) -> ca.Function:
@@ -316,7 +323,9 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
                     estimator: Literal["ekf", "mhe", "truth"] = "ekf",
                     sensors: SensorSpec | None = None, tuning: EstimatorTuning | None = None,
                     robot_estimator: RobotEstimator | None = None,
-                    plant_params: RobotParams | None = None, x0: np.ndarray | None = None,
+                    plant_params: RobotParams | None = None,
+                    predictor_params: RobotParams | None = None,
+                    x0: np.ndarray | None = None,
                     push: tuple[float, float, float] | None = None,
                     push_duration: float = 0.1, plant_tol: float = 1e-10, seed: int = 0,
                     progress: bool | None = None) -> EstimatedTrackingResult:
@@ -342,6 +351,8 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
         A built one (saves the build); its sensors and tuning are used.
     plant_params : RobotParams, optional
         The plant's parameters (default the predictor's).
+    predictor_params : RobotParams, optional
+        The controller's and the estimator's model parameters (default the robot's).
     x0 : the start (default at rest at the origin); the estimate starts there too.
     push : (t, F_x, F_y), optional
         A horizontal push on the centre [s, N, N] lasting ``push_duration`` seconds (the
@@ -356,21 +367,31 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
     if not (math.isfinite(duration) and duration > 0):
         raise ValueError(f"duration={duration!r} must be a finite number > 0")
     robot, spec = tracker.robot, tracker.spec
-    est_model = robot_estimator or build_robot_estimator(robot, sensors, tuning)
+    predictor_params = robot.params if predictor_params is None else predictor_params
+    est_model = robot_estimator or build_robot_estimator(robot, sensors, tuning,
+                                                         params=predictor_params)
+    if est_model.params != predictor_params:
+        raise ValueError("robot_estimator was built for other parameters than "
+                         "predictor_params")
     sensors = est_model.sensors
     n_sub = int(round(sensors.rate_hz * spec.dt))
     if n_sub < 1 or abs(sensors.rate_hz * spec.dt - n_sub) > 1e-9:
         raise ValueError(f"sensor rate {sensors.rate_hz} Hz must be a whole multiple of the "
                          f"control rate {1 / spec.dt:g} Hz")
     h = spec.dt / n_sub
-    plant_params = plant_params or robot.params
-    plant_robot = SphereRobot(plant_params, "quaternion")
+    plant_params = plant_params or predictor_params
+    plant_robot = SphereRobot(plant_params, "quaternion", floor=robot.floor)
     plant = Plant(plant_robot, tol=plant_tol)
     pushed = plant_robot.pushed()
     sim = Sensors(plant_robot, sensors, seed=seed)
-    x0 = rest_state(robot, rail_range=tracker.rail_range) if x0 is None else np.asarray(x0)
+    rails = tracker.rails(predictor_params)
+    if x0 is None:
+        x0 = rest_state(robot, rail_range=rails, params=predictor_params)
+    x0 = check_start(robot, x0)
+    theta = robot.parameter_vector(predictor_params)
+    bounds = tracker.bounds(predictor_params)
     filt = est_model.make("ekf" if estimator == "truth" else estimator, x0)
-    tl = spec.torque_limit if spec.torque_limit is not None else robot.params.torque_limit
+    tl = spec.torque_limit if spec.torque_limit is not None else predictor_params.torque_limit
     steps = int(round(duration / spec.dt))
     buffer: list[tuple[np.ndarray, dict]] = []
     estimates, stds, times, biases = [], [], [], []
@@ -410,26 +431,35 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
         return xa[:17]
 
     def control(k, t, y):
-        return tracker.controller.step(y, tracker.refs(reference, t))
+        return tracker.controller.step(y, tracker.refs(reference, t), params=theta,
+                                       bounds=bounds)
 
-    tracker.controller.reset()
-    tracker.warm_up(x0, reference)
-    bar = Progress(steps, f"MPC {reference.name} ({estimator})", enabled=progress)
-    loop = run_loop(x0=x0, steps=steps, dt=spec.dt, control=control, plant=plant_step,
-                    measure=measure, saturate=lambda u: np.clip(u, -tl, tl), progress=bar)
+    if not tracker.lock.acquire(blocking=False):
+        raise RuntimeError("this tracker is running in another thread; a tracker keeps its "
+                           "iterate between steps, so build (or unpickle) one per thread")
+    try:
+        tracker.controller.reset()
+        tracker.warm_up(x0, reference, params=predictor_params)
+        bar = Progress(steps, f"MPC {reference.name} ({estimator})", enabled=progress)
+        loop = run_loop(x0=x0, steps=steps, dt=spec.dt, control=control, plant=plant_step,
+                        measure=measure, saturate=lambda u: np.clip(u, -tl, tl),
+                        progress=bar)
+    finally:
+        tracker.lock.release()
     K = loop.u.shape[0]
     x_est = np.array(estimates[:K]).reshape(K, NX)
     tracking = TrackingResult(
         t=loop.t, x=loop.x, position=loop.x[:, [ix, ix + 1]],
         reference=reference.position(loop.t), tau=loop.u, step_time=loop.step_time,
         iterations=loop.iterations, success=loop.success, state_names=robot.state_names,
-        params=robot.params.to_dict(), plant_params=plant_params.to_dict(),
+        params=predictor_params.to_dict(), plant_params=plant_params.to_dict(),
         scheme=spec.scheme, path=reference.name, stopped_early=loop.stopped_early,
-        impacts=plant.impacts,
+        impacts=plant.impacts, stop_reason=loop.stop_reason,
         settings={"rate_hz": 1.0 / spec.dt, "horizon": spec.intervals,
                   "substeps": spec.substeps, "duration_s": duration,
-                  "rail_range": list(tracker.rail_range), "torque_limit": tl,
-                  "noise_m": 0.0, "push": push, "estimator": estimator,
+                  "rail_range": list(rails), "torque_limit": tl, "plant": "Plant",
+                  "noise_m": 0.0, "push": push, "push_duration": push_duration,
+                  "estimator": estimator,
                   "sensor_rate_hz": sensors.rate_hz,
                   "position_rate_hz": sensors.position_rate_hz})
     errors = estimation_errors(robot, loop.x[:K], x_est) if K else {
