@@ -16,6 +16,8 @@ import numpy as np
 
 from .io import atomic_path
 from .model import SphereRobot
+from .params import RobotParams
+from .rails import rail_violation
 
 __all__ = ["SimulationResult", "Simulator", "check_start", "simulate"]
 
@@ -27,24 +29,35 @@ _FAILURE = "integrat"
 TorqueInput = np.ndarray | Callable[[float], np.ndarray] | Literal["hold"] | float
 
 
+_NPZ_ARRAYS = ("t", "x", "u", "energy", "rolling_residual", "position")
+
+
 @dataclass(frozen=True, kw_only=True)
 class SimulationResult:
     """A simulated trajectory, time-major.
+
+    The names are those of the whole result family (``OcpResult``, a plan, a closed loop):
+    ``t``, ``x``, ``u``, and the parameters as :class:`RobotParams` (:attr:`robot_params`).
 
     Attributes
     ----------
     t : (T,) times [s].
     x : (T, nx) states; ``state_names`` names the columns.
-    tau : (T, 4) the torques applied from each sample to the next [N m] (the last row repeats).
+    u : (T, 4) the torques applied from each sample to the next [N m] (the last row
+        repeats); ``tau`` is the same array under the model's name.
     energy : (T,) total energy ``K + U`` [J].
     rolling_residual : (T, 2) residuals of eqs. (24)-(25) [m/s].
     position : (T, 2) the centre's (x, y) [m].
+    state_names, control_names : the column names of ``x`` and ``u``.
+    orientation : ``"quaternion"`` or ``"euler"``.
+    params : the robot's parameters as plain values (``RobotParams.to_dict()``, what the
+        files hold); :attr:`robot_params` is the same as a :class:`RobotParams`.
     stop_reason : why the run ended before the last requested time, or ``None``.
     """
 
     t: np.ndarray
     x: np.ndarray
-    tau: np.ndarray
+    u: np.ndarray
     energy: np.ndarray
     rolling_residual: np.ndarray
     position: np.ndarray
@@ -53,6 +66,32 @@ class SimulationResult:
     orientation: str
     params: dict = field(default_factory=dict)
     stop_reason: str | None = None
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.t, dtype=float).reshape(-1)
+        n = t.size
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "state_names", tuple(str(s) for s in self.state_names))
+        object.__setattr__(self, "control_names", tuple(str(s) for s in self.control_names))
+        for name, shape in (("x", (n, len(self.state_names))), ("u", (n, len(self.control_names))),
+                            ("energy", (n,)), ("rolling_residual", (n, 2)),
+                            ("position", (n, 2))):
+            arr = np.asarray(getattr(self, name), dtype=float)
+            if arr.shape != shape:
+                raise ValueError(f"{name} has shape {arr.shape}; {shape} needed")
+            object.__setattr__(self, name, arr)
+        if isinstance(self.params, RobotParams):  # accepted, kept as plain values
+            object.__setattr__(self, "params", self.params.to_dict())
+
+    @property
+    def tau(self) -> np.ndarray:
+        """The motor torques ``u`` [N m], under the model's name (read-only alias)."""
+        return self.u
+
+    @property
+    def robot_params(self) -> RobotParams:
+        """The robot's parameters as a :class:`RobotParams`."""
+        return RobotParams(**self.params)
 
     @property
     def energy_drift(self) -> float:
@@ -84,28 +123,38 @@ class SimulationResult:
             raise ValueError(f"no state {name!r}; states are {', '.join(self.state_names)}")
         return self.x[:, self.state_names.index(name)]
 
+    def to_json(self) -> dict:
+        """Every field as JSON values (arrays as nested lists), with ``"kind": "simulation"``."""
+        return {"kind": "simulation", **{k: getattr(self, k).tolist() for k in _NPZ_ARRAYS},
+                "state_names": list(self.state_names),
+                "control_names": list(self.control_names), "orientation": self.orientation,
+                "params": dict(self.params), "stop_reason": self.stop_reason}
+
     def save(self, path: str | Path) -> Path:
-        """Write to ``.npz`` (all fields) or ``.csv`` (one row per sample) by the suffix.
+        """Write to ``.npz`` or ``.json`` (all fields, :meth:`load` reads both) or ``.csv``
+        (one row per sample) by the suffix.
 
         The file is written under a temporary name and renamed, so a failed write (a full
         disk: ``OSError``) leaves no partial file.
         """
         path = Path(path)
-        if path.suffix not in (".npz", ".csv"):
-            raise ValueError(f"cannot save to {path.name!r}: suffix must be .npz or .csv")
+        if path.suffix not in (".npz", ".json", ".csv"):
+            raise ValueError(f"cannot save to {path.name!r}: suffix must be .npz, .json or .csv")
         with atomic_path(path) as tmp:
             self._write(tmp)
         return path
 
     def _write(self, path: Path) -> None:
         if path.suffix == ".npz":
+            # ``tau`` repeats ``u`` for readers of the files written before the rename.
             np.savez(
-                path, t=self.t, x=self.x, tau=self.tau, energy=self.energy,
-                rolling_residual=self.rolling_residual, position=self.position,
+                path, **{k: getattr(self, k) for k in _NPZ_ARRAYS}, tau=self.u,
                 state_names=np.array(self.state_names), control_names=np.array(self.control_names),
                 orientation=self.orientation, params=json.dumps(self.params),
                 stop_reason=json.dumps(self.stop_reason),
             )
+        elif path.suffix == ".json":
+            path.write_text(json.dumps(self.to_json()))
         elif path.suffix == ".csv":
             with path.open("w", newline="") as fh:
                 w = csv.writer(fh)
@@ -113,21 +162,42 @@ class SimulationResult:
                             "residual_x", "residual_y"])
                 for k in range(self.t.size):
                     w.writerow([repr(float(v)) for v in (
-                        self.t[k], *self.x[k], *self.tau[k], self.energy[k],
+                        self.t[k], *self.x[k], *self.u[k], self.energy[k],
                         *self.rolling_residual[k])])
 
     @classmethod
     def load(cls, path: str | Path) -> SimulationResult:
-        """Read a result written by :meth:`save` to ``.npz``."""
-        with np.load(Path(path), allow_pickle=False) as z:
-            return cls(
-                t=z["t"], x=z["x"], tau=z["tau"], energy=z["energy"],
-                rolling_residual=z["rolling_residual"], position=z["position"],
-                state_names=tuple(str(s) for s in z["state_names"]),
-                control_names=tuple(str(s) for s in z["control_names"]),
-                orientation=str(z["orientation"]), params=json.loads(str(z["params"])),
-                stop_reason=json.loads(str(z["stop_reason"])),
-            )
+        """Read a result written by :meth:`save` to ``.npz`` or ``.json``.
+
+        Raises
+        ------
+        ValueError
+            If the file is not such a result; the message names the file and what it lacks.
+        """
+        path = Path(path)
+        if path.suffix == ".npz":
+            with np.load(path, allow_pickle=False) as z:
+                data = {k: z[k] for k in z.files}
+            for key in ("orientation", "params", "stop_reason"):
+                if key in data:
+                    data[key] = str(data[key])
+            data["params"] = json.loads(data.get("params", "{}"))
+            data["stop_reason"] = json.loads(data.get("stop_reason", "null"))
+        elif path.suffix == ".json":
+            data = json.loads(path.read_text())
+        else:
+            raise ValueError(f"cannot load {path.name!r}: suffix must be .npz or .json")
+        if "u" not in data and "tau" in data:  # a file from before the rename
+            data["u"] = data["tau"]
+        missing = [k for k in (*_NPZ_ARRAYS, "state_names", "control_names", "orientation")
+                   if k not in data]
+        if missing:
+            raise ValueError(f"{path}: not a simulation result; lacks {', '.join(missing)}")
+        return cls(**{k: np.asarray(data[k], dtype=float) for k in _NPZ_ARRAYS},
+                   state_names=tuple(str(s) for s in data["state_names"]),
+                   control_names=tuple(str(s) for s in data["control_names"]),
+                   orientation=str(data["orientation"]), params=data.get("params", {}),
+                   stop_reason=data.get("stop_reason"))
 
 
 class Simulator:
@@ -272,14 +342,7 @@ def _check_grid(t) -> np.ndarray:
 
 
 def _rail_violation(robot: SphereRobot, x: np.ndarray) -> tuple[int, str] | None:
-    p = robot.params
-    tol = 1e-9 * p.radius
-    for i, idx in enumerate(robot.rail_indices):
-        if x[idx] > p.rail_max + tol:
-            return i, "rail_max"
-        if x[idx] < p.rail_min - tol:
-            return i, "rail_min"
-    return None
+    return rail_violation(robot.params, np.asarray(x)[robot.rail_indices])
 
 
 #: Samples per grid integration: few enough restarts to keep the energy drift at the
@@ -413,71 +476,87 @@ def simulate(
 
     xs, taus, ts = [x0], [], [t[0]]
     stop_reason = None
-    constant = hold or (not callable(tau) and np.asarray(tau, dtype=float).ndim <= 1)
-    if constant:
-        # Grid integrations of CHUNK samples; the stepping loop below only replays the
-        # interval where a mass first leaves its rail or the integrator gives up, if one does.
-        u0 = schedule(0)
-        k = 0
-        while k < t.size - 1 and (stop_reason := poll(t[k])) is None:
-            end = min(k + CHUNK, t.size - 1)
-            try:
-                X = sim.trajectory(xs[-1], u0, t[k:end + 1])
-            except RuntimeError as exc:
-                _failure(robot, exc, t[k], xs[-1])  # re-raises an interrupt
-                break
-            bad = next((j for j in range(1, X.shape[0]) if not np.all(np.isfinite(X[j]))
-                        or _rail_violation(robot, X[j]) is not None), None)
-            good = X.shape[0] if bad is None else bad
-            xs.extend(X[1:good])
-            ts.extend(t[k + 1:k + good])
-            k += good - 1
-            if bad is not None:
-                break
-        taus = [sim.applied_torque(xk, u0) for xk in xs[:-1]]
-    for k in range(len(xs) - 1, t.size - 1):
-        if stop_reason is not None or (stop_reason := poll(t[k])) is not None:
-            break
-        u = schedule(k)
-        taus.append(sim.applied_torque(xs[-1], u))
-        dt = t[k + 1] - t[k]
-        try:
-            x_next = sim.step(xs[-1], u, dt)
-        except RuntimeError as exc:
-            stop_reason = _failure(robot, exc, t[k], xs[-1])
-            break
-        if not np.all(np.isfinite(x_next)):
-            stop_reason = f"integration failed (non-finite state) at t={t[k]:.6g} s"
-            break
-        bad = _rail_violation(robot, x_next)
-        if bad is not None:
-            try:
-                lo = _first_contact(robot, sim, xs[-1], u, dt)
-                x_hit = sim.step(xs[-1], u, lo)
-            except RuntimeError as exc:
-                stop_reason = _failure(robot, exc, t[k], xs[-1])
-                break
-            i, end = bad
-            xs.append(x_hit)
-            ts.append(t[k] + lo)
-            stop_reason = (f"mass {i + 1} reached {end} "
-                           f"({getattr(robot.params, end)} m) at t={t[k] + lo:.6g} s")
-            break
-        xs.append(x_next)
-        ts.append(t[k + 1])
+    if hold or (not callable(tau) and np.asarray(tau, dtype=float).ndim <= 1):
+        stop_reason = _run_held(robot, sim, schedule(0), t, xs, ts, poll)
+        taus = [sim.applied_torque(xk, schedule(0)) for xk in xs[:-1]]
+    if stop_reason is None:
+        stop_reason = _run_steps(robot, sim, schedule, t, xs, ts, taus, poll)
     if stop_reason:
         log.warning("simulation stopped: %s", stop_reason)
     del taus[len(xs) - 1:]  # a torque per interval kept, then the last row repeats
     taus.append(taus[-1] if taus else sim.applied_torque(xs[-1], schedule(0)))
     X = np.array(xs)
     return SimulationResult(
-        t=np.array(ts), x=X, tau=np.array(taus),
+        t=np.array(ts), x=X, u=np.array(taus),
         energy=_map(robot.energy, X).ravel(),
         rolling_residual=_map(robot.rolling_residual, X).reshape(-1, 2),
         position=X[:, [robot.index("x"), robot.index("y")]],
         state_names=robot.state_names, control_names=robot.control_names,
         orientation=robot.orientation, params=robot.params.to_dict(), stop_reason=stop_reason,
     )
+
+
+def _run_held(robot: SphereRobot, sim: Simulator, u0: np.ndarray, t: np.ndarray, xs: list,
+              ts: list, poll: Callable[[float], str | None]) -> str | None:
+    """Grid integrations of ``CHUNK`` samples under constant torques, appended to ``xs, ts``.
+
+    Stops before the first sample with a mass off its rail or a non-finite state (or where
+    the integrator gives up): :func:`_run_steps` then replays that interval step by step and
+    finds the instant. Returns a stop reason from ``poll``, or ``None``.
+    """
+    k = 0
+    while k < t.size - 1:
+        if (stop_reason := poll(t[k])) is not None:
+            return stop_reason
+        end = min(k + CHUNK, t.size - 1)
+        try:
+            X = sim.trajectory(xs[-1], u0, t[k:end + 1])
+        except RuntimeError as exc:
+            _failure(robot, exc, t[k], xs[-1])  # re-raises an interrupt
+            return None
+        bad = next((j for j in range(1, X.shape[0]) if not np.all(np.isfinite(X[j]))
+                    or _rail_violation(robot, X[j]) is not None), None)
+        good = X.shape[0] if bad is None else bad
+        xs.extend(X[1:good])
+        ts.extend(t[k + 1:k + good])
+        k += good - 1
+        if bad is not None:
+            return None
+    return None
+
+
+def _run_steps(robot: SphereRobot, sim: Simulator, schedule, t: np.ndarray, xs: list, ts: list,
+               taus: list, poll: Callable[[float], str | None]) -> str | None:
+    """One integration per interval from the last state in ``xs`` to ``t[-1]``, appended to
+    ``xs, ts, taus``; a mass reaching a rail end stops the run at that instant. Returns the
+    stop reason, or ``None`` at the end of the grid."""
+    for k in range(len(xs) - 1, t.size - 1):
+        if (stop_reason := poll(t[k])) is not None:
+            return stop_reason
+        u = schedule(k)
+        taus.append(sim.applied_torque(xs[-1], u))
+        dt = t[k + 1] - t[k]
+        try:
+            x_next = sim.step(xs[-1], u, dt)
+        except RuntimeError as exc:
+            return _failure(robot, exc, t[k], xs[-1])
+        if not np.all(np.isfinite(x_next)):
+            return f"integration failed (non-finite state) at t={t[k]:.6g} s"
+        bad = _rail_violation(robot, x_next)
+        if bad is not None:
+            try:
+                lo = _first_contact(robot, sim, xs[-1], u, dt)
+                x_hit = sim.step(xs[-1], u, lo)
+            except RuntimeError as exc:
+                return _failure(robot, exc, t[k], xs[-1])
+            i, end = bad
+            xs.append(x_hit)
+            ts.append(t[k] + lo)
+            return (f"mass {i + 1} reached {end} "
+                    f"({getattr(robot.params, end)} m) at t={t[k] + lo:.6g} s")
+        xs.append(x_next)
+        ts.append(t[k + 1])
+    return None
 
 
 def _first_contact(robot: SphereRobot, sim: Simulator, x: np.ndarray, u: np.ndarray,
