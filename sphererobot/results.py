@@ -4,7 +4,7 @@ writing a simulation's files (:func:`write_simulation`, what ``sphererobot simul
 The files are read directly, by their documented layout, so that the model package does not
 import the optimisation layer that writes plans and closed loops:
 
-- ``trajectory.npz``: :meth:`sphererobot.simulation.SimulationResult.save`;
+- ``trajectory.npz`` (or ``.json``): :meth:`sphererobot.simulation.SimulationResult.save`;
 - ``plan.json``: written by ``sphererobot plan`` (``Plan.to_json`` in ``ocp.rolling.planning``),
   with keys ``t, x, state_names, params, orientation, tau, target, waypoints, ...``;
 - ``mpc.json``: written by the closed loop (``TrackingResult.save`` in ``ocp.rolling.tracking``),
@@ -176,7 +176,16 @@ def _from_json(path: Path) -> Trajectory:
     except (TypeError, ValueError):
         raise ValueError(f"{path}: t and x must be numbers") from None
     params = _params(data["params"], path)
-    if "reference" in data:
+    # A file that says what it is is read as that; older plan and closed-loop files do not
+    # say, and a closed loop is told from a plan by its reference path.
+    kind = data.get("kind")
+    if kind not in (None, "simulation", "plan", "closed loop"):
+        raise ValueError(f"{path}: unknown result kind {kind!r}; allowed: simulation, plan, "
+                         "closed loop")
+    if kind == "simulation":
+        return Trajectory(t=t, x=x, state_names=names, params=params,
+                          orientation=_orientation(names), kind="simulation", source=path)
+    if kind == "closed loop" or (kind is None and "reference" in data):
         try:
             reference = np.asarray(data["reference"], dtype=float)
         except (TypeError, ValueError):
@@ -198,8 +207,9 @@ def load_trajectory(path: str | Path) -> Trajectory:
 
     Parameters
     ----------
-    path : a simulation's ``.npz`` (``SimulationResult.save``), or a plan's or a closed loop's
-        ``.json`` (``plan.json``, ``mpc.json``); a JSON file with ``reference`` is a closed loop.
+    path : a simulation's ``.npz`` or ``.json`` (``SimulationResult.save``), or a plan's or a
+        closed loop's ``.json`` (``plan.json``, ``mpc.json``). A JSON file's ``kind`` says which
+        it is; without one, a file with ``reference`` is a closed loop, else a plan.
 
     Raises
     ------
@@ -215,7 +225,7 @@ def load_trajectory(path: str | Path) -> Trajectory:
     if path.suffix == ".json":
         return _from_json(path)
     raise ValueError(f"{path}: unknown result format {path.suffix or '(no suffix)'!r}; "
-                     "allowed: .npz (simulation), .json (plan, closed loop)")
+                     "allowed: .npz (simulation), .json (simulation, plan, closed loop)")
 
 
 def write_simulation(result, out: str | Path, *, scenario: str | None = None,
