@@ -7,6 +7,7 @@ The problem is
     s.t.  x' = f(x, u[, theta]),  x(0) = x0,
           lbx <= x <= ubx,  lbu <= u <= ubu,  lbg <= h(x, u) <= ubg,
           lbg_N <= h_N(x(T), r_N) <= ubg_N,  tmin <= T <= tmax (free time only),
+          lbg_s <= h_s(x) <= ubg_s at the integrator's inner sub-step states,
 
 where ``r`` is a time-varying reference that, like ``x0``, is given at solve time, and
 ``theta`` the model's parameters (a model whose ``f`` takes a third input), also given at solve
@@ -125,6 +126,15 @@ class Problem:
     lbg, ubg : array_like, optional
         Bounds of ``path_constraints``, shape (n_path,) for every node or (N, n_path) node by
         node (+-inf frees a row at a node); default 0 (equality) when omitted.
+    substep_constraints : callable ``(x) -> vector`` or ``(x, theta) -> vector``, optional
+        h_s, imposed at the states of the inner integrator sub-steps (between the nodes),
+        with bounds ``lbg_substep <= h_s <= ubg_substep``: a constraint on the state that
+        must hold along the trajectory, not only at the nodes (impose it at the nodes too
+        through ``path_constraints``). Without inner sub-steps (``substeps=1``) it adds
+        nothing.
+    lbg_substep, ubg_substep : array_like, optional
+        Bounds of ``substep_constraints``, shape (n_substep,); default 0 and +inf
+        (``h_s >= 0``).
     terminal_constraints : callable ``(x, r) -> vector``, optional
         h_N at x_N; equality where ``lbg_terminal == ubg_terminal``.
     lbg_terminal, ubg_terminal : array_like, optional
@@ -153,6 +163,9 @@ class Problem:
     path_constraints: PathFn | None = None
     lbg: Any = None
     ubg: Any = None
+    substep_constraints: Callable[..., Any] | None = None
+    lbg_substep: Any = None
+    ubg_substep: Any = None
     terminal_constraints: TerminalFn | None = None
     lbg_terminal: Any = None
     ubg_terminal: Any = None
@@ -162,6 +175,7 @@ class Problem:
     time_cost: float = 0.0
     n_path: int = field(init=False, repr=False)
     n_terminal: int = field(init=False, repr=False)
+    n_substep: int = field(init=False, repr=False)
     n_param: int = field(init=False, repr=False)
     param_default: Any = field(init=False, repr=False)
 
@@ -268,11 +282,24 @@ class Problem:
             object.__setattr__(self, hi, b)
         object.__setattr__(self, "n_path", n_path)
         object.__setattr__(self, "n_terminal", n_term)
+        n_sub = 0 if self.substep_constraints is None else _probe(
+            self.callback("substep_constraints"), (x, th), "substep_constraints")
+        if self.substep_constraints is None and (self.lbg_substep is not None
+                                                 or self.ubg_substep is not None):
+            raise ValueError("lbg_substep/ubg_substep given without substep_constraints")
+        a, b = _bounds("lbg_substep", np.zeros(n_sub) if self.lbg_substep is None
+                       else self.lbg_substep, "ubg_substep",
+                       np.full(n_sub, np.inf) if self.ubg_substep is None
+                       else self.ubg_substep, n_sub)
+        object.__setattr__(self, "lbg_substep", a)
+        object.__setattr__(self, "ubg_substep", b)
+        object.__setattr__(self, "n_substep", n_sub)
 
     def callback(self, name: str) -> Callable[..., Any] | None:
         """The callback ``name`` taking its full arguments plus ``theta`` (or ``None``)."""
         n_args = {"stage_cost": 3, "stage_residual": 3, "terminal_cost": 2,
-                  "terminal_residual": 2, "terminal_constraints": 2, "path_constraints": 3}
+                  "terminal_residual": 2, "terminal_constraints": 2, "path_constraints": 3,
+                  "substep_constraints": 1}
         return with_params(getattr(self, name), n_args[name])
 
     def path_constraint_function(self) -> Callable[[Any, Any, Any, Any], Any]:

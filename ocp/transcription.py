@@ -7,7 +7,8 @@ Layout (stage-wise, so HPIPM and fatrop can see the optimal-control structure)::
     g = [gap_0, x_0 - x0, h(x_0, u_0), sub_0,  gap_1, h_1, sub_1, ...,  h_N(x_N, r_N)]
 
 with ``gap_k = x_{k+1} - F(x_k, u_k, dt)`` and ``sub_k`` the bounded components of the states
-at the inner sub-steps of F (``bound_substeps``). With ``free_time`` the horizon is carried as a
+at the inner sub-steps of F (``bound_substeps``), then the problem's ``substep_constraints`` at
+those states. With ``free_time`` the horizon is carried as a
 constant extra state T_k (``T_{k+1} - T_k = 0`` is part of the gap), not as one variable at
 the end of w: a single T would couple every stage and break the banded structure that HPIPM
 and fatrop rely on. The stage cost is integrated by the rectangle rule ``dt * l(x_k, u_k, r_k)``.
@@ -360,6 +361,10 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
     n_inner = method.substeps - 1
     sub_bounded = bounded if method.bound_substeps and n_inner and bounded.size else \
         np.zeros(0, dtype=int)
+    n_sub = pr.n_substep if n_inner else 0
+    hs = ca.Function("hs", [xs_sym, th_sym],
+                     [ca.SX(pr.callback("substep_constraints")(xs_sym, th_sym))]) \
+        if n_sub else None
 
     def assemble(xa, X, U, R, p, Tk, th, xf, xs):
         """g in stage order, from the layout and the steps' outputs."""
@@ -371,6 +376,9 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
             # xs is nx x (N * n_inner); regroup so stage k's inner states form column k.
             blocks.append(ca.reshape(xs[sub_bounded.tolist(), :], sub_bounded.size * n_inner,
                                      N))
+        if n_sub:
+            # The same regrouping: stage k's n_inner evaluations of h_s form column k.
+            blocks.append(ca.reshape(hs.map(N * n_inner)(xs, th), n_sub * n_inner, N))
         G = ca.vertcat(*blocks)
         init = X[:, 0] - p[:nx]
         g_parts = [G[:nxa, 0], init, G[nxa:, 0], ca.vec(G[:, 1:])]
@@ -379,8 +387,8 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
         return ca.vertcat(*g_parts)
 
     g = assemble(xa, X, U, R, p, Tk, th, xf, xs)
-    jac_g = _assembled_jacobian(step, w, p, assemble, lay, nu, method.substeps) \
-        if method.compiled else None
+    jac_g = _assembled_jacobian(step, w, p, assemble, lay, nu, method.substeps,
+                                nonlinear_xs=bool(n_sub)) if method.compiled else None
 
     # Cost: f = 1/2 |res|^2 + f_other.
     f_other = ca.MX(0)
@@ -416,7 +424,7 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
     lbw, ubw, lbg_a, ubg_a = _nlp_bounds(pr, method, x_index, u_index, t_index, pr.lbx,
                                          pr.ubx, pr.lbu, pr.ubu, pr.path_bounds(),
                                          sub_bounded)
-    n_stage = pr.n_path + sub_bounded.size * n_inner
+    n_stage = pr.n_path + sub_bounded.size * n_inner + n_sub * n_inner
     stage_ng = (nx + n_stage,) + (n_stage,) * (N - 1) + (pr.n_terminal,)
 
     return Transcription(
@@ -455,6 +463,9 @@ def _nlp_bounds(pr: Problem, method: MultipleShooting, x_index, u_index, t_index
     if len(sub_bounded):
         lo_rows.append(np.tile(np.asarray(lbx)[sub_bounded], (N, n_inner)))
         hi_rows.append(np.tile(np.asarray(ubx)[sub_bounded], (N, n_inner)))
+    if pr.n_substep and n_inner:
+        lo_rows.append(np.tile(pr.lbg_substep, (N, n_inner)))
+        hi_rows.append(np.tile(pr.ubg_substep, (N, n_inner)))
     lo, hi = np.hstack(lo_rows), np.hstack(hi_rows)
     lbg = [lo[0, :nxa], np.zeros(nx), lo[0, nxa:], lo[1:].ravel()]
     ubg = [hi[0, :nxa], np.zeros(nx), hi[0, nxa:], hi[1:].ravel()]
@@ -491,7 +502,7 @@ class _Layout:
 
 
 def _assembled_jacobian(step, w, p, assemble, lay: _Layout, nu: int,
-                        substeps: int) -> ca.Function:
+                        substeps: int, nonlinear_xs: bool = False) -> ca.Function:
     """``nlp_jac_g(x, p) -> (g, jac_g_x)`` with the stage Jacobians placed by one SX copy.
 
     CasADi's AD of the MX graph evaluates the compiled stage Jacobians fast but spends as
@@ -501,6 +512,11 @@ def _assembled_jacobian(step, w, p, assemble, lay: _Layout, nu: int,
     of each, plus the cheap path-constraint derivatives), and the compiled Jacobian feeds
     them in one mapped call. The model parameters are NLP parameters: their Jacobian blocks
     (empty in the compiled step) are never needed.
+
+    With ``nonlinear_xs`` (constraints nonlinear in the inner sub-step states) the linear
+    model is taken about the actual point, ``xs = xs_value + J (w - w_value)``, so that their
+    derivatives are evaluated at the actual sub-step states: ``place`` then also takes the
+    point ``w`` and the states ``xs`` (which change nothing in the rows linear in xs).
     """
     nx, N = lay.nx, lay.N
     jac = step.jacobian()
@@ -515,24 +531,35 @@ def _assembled_jacobian(step, w, p, assemble, lay: _Layout, nu: int,
         syms = [ca.SX.sym(f"c{j}_{k}", sp) for k in range(N)]
         coeffs.append(syms)
         nz += [s_.nz[:] for s_ in syms]  # j-major, k-minor
+    extra_in = []
+    if nonlinear_xs and n_inner:
+        w0s, xs0 = ca.SX.sym("w0", w.numel()), ca.SX.sym("xs0", nx, N * n_inner)
+        _, X0, U0, _, _, dt0, _ = lay.split(w0s, ps)
+        extra_in = [w0s, xs0]
     xf_cols, xs_cols = [], []
     for k in range(N):
         dx, du, dtk = X[:, k], U[:, k], dt[:, k]
         xf_cols.append(ca.mtimes(coeffs[0][k], dx) + ca.mtimes(coeffs[1][k], du)
                        + coeffs[2][k] * dtk)
         if n_inner:
+            if extra_in:
+                dx, du, dtk = dx - X0[:, k], du - U0[:, k], dtk - dt0[:, k]
             lin = ca.mtimes(coeffs[3][k], dx) + ca.mtimes(coeffs[4][k], du) + coeffs[5][k] * dtk
-            xs_cols.append(ca.reshape(lin, nx, n_inner))
+            lin = ca.reshape(lin, nx, n_inner)
+            if extra_in:
+                lin = lin + xs0[:, k * n_inner:(k + 1) * n_inner]
+            xs_cols.append(lin)
     xf_s = ca.horzcat(*xf_cols)
     xs_s = ca.horzcat(*xs_cols) if xs_cols else ca.SX(nx, 0)
     g_s = assemble(xa, X, U, R, ps, Tk, th, xf_s, xs_s)
     c = ca.vertcat(*nz)
-    place = ca.Function("place_jac_g", [ws, ps, c], [ca.jacobian(g_s, ws)])
+    place = ca.Function("place_jac_g", [ws, ps, c, *extra_in], [ca.jacobian(g_s, ws)])
     # The MX side: g itself, and the stage Jacobians from the compiled step, mapped.
     xam, Xm, Um, Rm, Tkm, dtm, thm = lay.split(w, p)
     blocks = jac.map(N)(Xm[:, :N], Um, dtm, thm, 0, 0)
     cm = ca.vertcat(*[blocks[j].nz[:] for j in used])
     xf, xs = step.map(N)(Xm[:, :N], Um, dtm, thm)
     g = assemble(xam, Xm, Um, Rm, p, Tkm, thm, xf, xs)
-    return ca.Function("nlp_jac_g", [w, p], [g, place(w, p, cm)], ["x", "p"],
+    extra = [w, xs] if extra_in else []
+    return ca.Function("nlp_jac_g", [w, p], [g, place(w, p, cm, *extra)], ["x", "p"],
                        ["g", "jac_g_x"])

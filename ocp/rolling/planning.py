@@ -27,6 +27,7 @@ from ..result import OcpResult
 from ..solvers import SolverOptions, build_solver
 from ..transcription import MultipleShooting, transcribe
 from .references import PathReference
+from .terrain import Obstacle, as_obstacles, check_clear, clearance, obstacle_rows
 
 __all__ = ["PLAN_SOLVERS", "Plan", "Planner", "RollTask", "build_planner", "rest_state",
            "solver_setup"]
@@ -117,6 +118,12 @@ class RollTask:
         Require ``|F_t| <= mu N`` and ``N > 0`` at the nodes.
     velocity_weight : float
         Weight of the squared velocities in the cost (regulariser).
+    obstacles : sequence of Obstacle
+        Keep-out discs on the floor: the centre stays at least ``radius + R +
+        obstacle_margin`` from each disc's centre, at the nodes and at the RK4 sub-steps
+        between them.
+    obstacle_margin : float
+        Extra clearance of the shell from the obstacles [m].
     """
 
     target: tuple[float, float] | None = None
@@ -135,6 +142,8 @@ class RollTask:
     torque_limit: float | None = None
     no_slip: bool = False
     velocity_weight: float = 1e-3
+    obstacles: tuple[Obstacle, ...] = ()
+    obstacle_margin: float = 0.0
 
     def __post_init__(self) -> None:
         if self.target is None and self.path is None:
@@ -145,7 +154,8 @@ class RollTask:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}={v!r} must be a finite number > 0")
-        for name in ("rail_margin", "velocity_weight"):
+        object.__setattr__(self, "obstacles", as_obstacles(self.obstacles))
+        for name in ("rail_margin", "velocity_weight", "obstacle_margin"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}={v!r} must be a finite number >= 0")
@@ -270,6 +280,8 @@ class Plan:
             "substeps": self.task.substeps, "minimum_time": self.task.minimum_time,
             "no_slip": self.task.no_slip, "start": self.start, "verify": self.verify,
             "outcome": self.outcome, "floor": self.floor.to_dict(),
+            "obstacles": [o.to_dict() for o in self.task.obstacles],
+            "obstacle_margin": self.task.obstacle_margin,
         }
 
 
@@ -332,6 +344,9 @@ class Planner:
             for a, b, pa, pb in zip(nodes[:-1], nodes[1:], pts[:-1], pts[1:]):
                 s = np.linspace(0, 1, b - a + 1)[:, None]
                 pos[a:b + 1] = (1 - s) * pa + s * pb
+        if task.obstacles:
+            pos = _around_obstacles(pos, task.obstacles,
+                                    (params or robot.params).radius + task.obstacle_margin)
         X = np.tile(x0, (N + 1, 1))
         X[:, ix], X[:, iy] = pos[:, 0], pos[:, 1]
         if robot.orientation == "quaternion":
@@ -375,6 +390,10 @@ class Planner:
         theta = robot.parameter_vector(params, floor)
         x0 = rest_state(robot, rail_range=_rail_bounds(params, task), params=params) \
             if x0 is None else np.asarray(x0, dtype=float)
+        check_clear(task.obstacles, x0[[robot.index("x"), robot.index("y")]], params.radius,
+                    task.obstacle_margin, "start")
+        check_clear(task.obstacles, task.end_point, params.radius, task.obstacle_margin,
+                    "target")
         guess = None if warm_start is not None else self.initial_guess(x0, params)
         bounds = None if params == robot.params else self.bounds(params)
         result = self.solver.solve(x0, refs=self.refs(), initial_guess=guess,
@@ -382,11 +401,33 @@ class Planner:
         outcome: Outcome = "solved"
         message = ""
         if not result.success:
-            message, infeasible = infeasibility_message(robot, task, x0, result, params)
+            message, infeasible = infeasibility_message(robot, task, x0, result, params,
+                                                        floor)
             outcome = "infeasible" if infeasible else "not_converged"
             log.warning(message)
         return Plan(result=result, robot_params=params, orientation=robot.orientation,
                     task=task, start=x0, message=message, outcome=outcome, floor=floor)
+
+
+def _around_obstacles(pos: np.ndarray, obstacles, clearance_m: float) -> np.ndarray:
+    """A guessed path moved out of the obstacles: each point inside an inflated disc is
+    pushed radially to 10 % beyond its edge (to the side of the straight line it was on),
+    so the solver starts on one side of every obstacle instead of through it."""
+    pos = np.array(pos, dtype=float)
+    for o in obstacles:
+        rho = 1.1 * (o.radius + clearance_m)
+        rel = pos[1:-1] - o.centre
+        dist = np.linalg.norm(rel, axis=1)
+        inside = dist < rho
+        if not inside.any():
+            continue
+        chord = pos[-1] - pos[0]
+        side = np.array([-chord[1], chord[0]]) / max(np.linalg.norm(chord), 1e-12)
+        # Points on the line through the centre go to the left of the direction of travel.
+        direction = np.where(dist[:, None] > 1e-6 * rho, rel / np.maximum(dist, 1e-300)[:, None],
+                             side)
+        pos[1:-1][inside] = o.centre + rho * direction[inside]
+    return pos
 
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -412,6 +453,17 @@ def max_com_offset(params: RobotParams, rail_range: tuple[float, float]) -> floa
     """
     lo, hi = rail_range
     return params.moving_mass * (hi - lo) * 2 / math.sqrt(3) / params.total_mass
+
+
+def holding_slope(params: RobotParams, rail_range: tuple[float, float]) -> float:
+    """Steepest slope [deg] on which this design can be held still: ``asin(delta / R)``.
+
+    At rest the centre of mass must be straight above the contact point, which lies
+    ``R sin(alpha)`` downhill of the centre (horizontally); the masses can move the centre of
+    mass at most ``delta`` (:func:`max_com_offset`) from the centre.
+    """
+    ratio = max_com_offset(params, rail_range) / params.radius
+    return math.degrees(math.asin(min(ratio, 1.0)))
 
 
 def max_acceleration(params: RobotParams, rail_range: tuple[float, float]) -> float:
@@ -452,15 +504,39 @@ def least_horizon(params: RobotParams, rail_range: tuple[float, float],
 
 
 def infeasibility_message(robot: SphereRobot, task: RollTask, x0: np.ndarray,
-                          result: OcpResult, params: RobotParams | None = None
-                          ) -> tuple[str, bool]:
+                          result: OcpResult, params: RobotParams | None = None,
+                          floor: Floor | None = None) -> tuple[str, bool]:
     """Why a plan failed, and whether the robot's physical limits explain it.
 
     Uses the actual path (through the waypoints) and says the least horizon that the
-    centre-of-mass bound allows, so the user knows which horizon could work.
+    centre-of-mass bound allows, so the user knows which horizon could work. On a slope
+    steeper than the design can hold (:func:`holding_slope`) the failure is that bound; with
+    obstacles, where the solver's last iterate still enters one it says which.
     """
     p = robot.params if params is None else params
+    floor = robot.floor if floor is None else floor
     rails = _rail_bounds(p, task)
+    hold = holding_slope(p, rails)
+    if floor.slope_deg > hold:
+        return (f"infeasible: no plan found (solver status: {result.status}). The slope of "
+                f"{floor.slope_deg:g} deg is steeper than this design can hold still: at rest "
+                f"the centre of mass must be above the contact point, {p.radius:g} m x "
+                f"sin({floor.slope_deg:g} deg) = "
+                f"{p.radius * math.sin(math.radians(floor.slope_deg)):.3g} m from the centre "
+                f"horizontally, but the masses shift it at most "
+                f"{max_com_offset(p, rails):.3g} m (the centre-of-mass bound): the steepest "
+                f"slope it can hold is asin(delta/R) = {hold:.3g} deg", True)
+    if task.obstacles and result.x.size:
+        ix, iy = robot.index("x"), robot.index("y")
+        gap = clearance(task.obstacles, result.x[:, [ix, iy]], p.radius, task.obstacle_margin)
+        if gap.size and gap.min() < -1e-4:
+            k = int(np.argmin(gap.min(axis=0)))
+            o = task.obstacles[k]
+            return (f"infeasible: no plan found (solver status: {result.status}): no way "
+                    f"around the obstacles was found in {task.horizon:g} s; the solver's last "
+                    f"iterate still enters obstacle {k + 1} at ({o.x:g}, {o.y:g}) m by "
+                    f"{-gap.min():.3g} m (try a longer horizon, or check that the obstacles "
+                    "leave a gap of the shell's diameter)", True)
     start = x0[[robot.index("x"), robot.index("y")]]
     dist = path_length(start, task)
     T = task.max_horizon if task.minimum_time else task.horizon
@@ -572,6 +648,17 @@ def build_planner(robot: SphereRobot, task: RollTask, solver: str = "ipopt") -> 
         fns.append(slip)
         rows_lo.append(np.tile([0.0, 0.05], (N, 1)))
         rows_hi.append(np.full((N, 2), np.inf))
+    sub_fn = None
+    if task.obstacles:
+        check_clear(task.obstacles, target, p.radius, task.obstacle_margin, "target")
+
+        def sub_fn(x, theta):
+            return obstacle_rows(task.obstacles, x[ix], x[iy],
+                                 ModelParams.from_vector(theta).radius, task.obstacle_margin)
+
+        fns.append(lambda x, u, theta: sub_fn(x, theta))
+        rows_lo.append(np.zeros((N, len(task.obstacles))))
+        rows_hi.append(np.full((N, len(task.obstacles)), np.inf))
     if fns:
         def path_fn(x, u, r, theta):
             return ca.vertcat(*[fn(x, u, theta) for fn in fns])
@@ -580,6 +667,7 @@ def build_planner(robot: SphereRobot, task: RollTask, solver: str = "ipopt") -> 
         model=robot, horizon=task.horizon, intervals=N, lbx=lbx, ubx=ubx,
         lbu=np.full(4, -tl), ubu=np.full(4, tl), stage_residual=residual,
         terminal_constraints=terminal, path_constraints=path_fn, lbg=lbg, ubg=ubg,
+        substep_constraints=sub_fn,
         n_ref=2 if task.path is not None else 0, free_time=task.minimum_time,
         time_bounds=(0.1, task.max_horizon), time_cost=1.0 if task.minimum_time else 0.0,
     )
