@@ -355,6 +355,11 @@ def add_simulate(sub) -> None:
                    help=f"output step [s] (default 0.01; at most {L['samples']} samples)")
     p.add_argument("--tol", type=number("--tol", at_least=1e-14, at_most=1e-2), default=1e-10,
                    help="cvodes relative and absolute tolerance (1e-14 to 1e-2)")
+    p.add_argument("--engine", type=choice("engine", ("model", "mujoco")), default="model",
+                   metavar="{model,mujoco}",
+                   help="model: cvodes on the model's equations (default); mujoco: an "
+                        "independent multibody engine (the 'mujoco' extra; quaternion form, "
+                        "its own fixed time step, --tol unused)")
     p.set_defaults(run=run_simulate)
 
 
@@ -395,11 +400,25 @@ def run_simulate(args) -> int:
                 raise CliError(f"--duration {args.duration:g} is shorter than --dt {args.dt:g}")
             tol, label, notes = args.tol, f"{args.preset} preset", []
         x0 = check_start(robot, x0)  # rail range, quaternion, Euler singularity
+        engine = getattr(args, "engine", "model")
+        if engine == "mujoco":
+            import importlib.util
+
+            if robot.orientation != "quaternion":
+                raise CliError("--engine mujoco needs --orientation quaternion")
+            if importlib.util.find_spec("mujoco") is None:
+                raise CliError("--engine mujoco needs MuJoCo: pip install '.[mujoco]'")
     print(f"simulating {t[-1] - t[0]:.3g} s in {t.size} samples (Ctrl-C stops and writes the "
           "run so far)", flush=True)
     mute("sphererobot.simulation")  # its stop warning is the "stopped early" line below
-    with guard.deferred():
-        result = simulate(robot, x0, tau, t, rtol=tol, atol=tol, stop=guard.reason)
+    if engine == "mujoco":
+        from .mujoco import simulate_mujoco
+
+        with guard.deferred():
+            result = simulate_mujoco(robot, x0, tau, t)
+    else:
+        with guard.deferred():
+            result = simulate(robot, x0, tau, t, rtol=tol, atol=tol, stop=guard.reason)
     summary = write_simulation(result, args.out, scenario=args.scenario, description=label,
                                notes=notes)
     print(f"simulated {summary['duration_s']:.3g} s: energy drift {result.energy_drift:.2e}, "

@@ -45,7 +45,7 @@ import numpy as np
 from .geometry import RAIL_DIRECTIONS, quaternion_rotation
 from .params import RobotParams
 
-__all__ = ["MujocoOptions", "MujocoPlant", "MujocoReplay", "load_mujoco", "mjcf",
+__all__ = ["MujocoOptions", "MujocoPlant", "MujocoReplay", "load_mujoco", "mjcf", "simulate_mujoco",
            "replay_mujoco"]
 
 log = logging.getLogger(__name__)
@@ -447,3 +447,52 @@ def replay_mujoco(x0: np.ndarray, t, tau, params: RobotParams,
     return MujocoReplay(t=t, x=x, position=x[:, 4:6].copy(), tau=tau[:t.size - 1].copy(),
                         slip_speed=np.array(slips), slip_time=plant.slip_time,
                         impacts=plant.impacts)
+
+
+def simulate_mujoco(robot, x0, tau, t, options: MujocoOptions | None = None, **overrides):
+    """An open-loop run in MuJoCo as a :class:`~sphererobot.simulation.SimulationResult`.
+
+    Parameters
+    ----------
+    robot : SphereRobot
+        Quaternion form; its parameters and floor make the MuJoCo model.
+    x0 : the start (our state layout).
+    tau : ``"hold"`` (the motors hold the masses still: the holding torques of each sample's
+        state, held to the next), 4 torques held throughout, or a (T, 4) array [N m].
+    t : (T,) increasing sample times [s].
+    options, **overrides : as :class:`MujocoPlant`.
+
+    Returns
+    -------
+    SimulationResult
+        Energy and rolling residual are our model's Functions of MuJoCo's states (the residual
+        stays at rounding level: our state has no slot for slip; MuJoCo's own slip is in the
+        plant's figures, logged at the end).
+    """
+    from .simulation import SimulationResult
+
+    if robot.orientation != "quaternion":
+        raise ValueError("the MuJoCo engine needs the quaternion form")
+    t = np.asarray(t, dtype=float).ravel()
+    if t.size < 2 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise ValueError("t must be at least 2 finite, increasing times")
+    floor = {"slope_deg": robot.floor.slope_deg, "heading_deg": robot.floor.heading_deg}
+    plant = MujocoPlant(robot.params, options, **{**floor, **overrides})
+    hold = isinstance(tau, str)
+    if hold and tau != "hold":
+        raise ValueError(f"tau={tau!r}: give torques or 'hold'")
+    table = None if hold else np.broadcast_to(np.asarray(tau, dtype=float), (t.size, 4))
+    xs, us = [np.asarray(x0, dtype=float).ravel()], []
+    for k in range(t.size - 1):
+        u = np.asarray(robot.holding_torque(xs[-1]), dtype=float).ravel() if hold else table[k]
+        us.append(u)
+        xs.append(plant.step(xs[-1], u, float(t[k + 1] - t[k])))
+    us.append(us[-1])
+    x = np.array(xs)
+    energy = np.asarray(robot.energy.map(t.size)(x.T), dtype=float).ravel()
+    residual = np.asarray(robot.rolling_residual.map(t.size)(x.T), dtype=float).T
+    log.info("MuJoCo run: %s", plant.figures())
+    return SimulationResult(t=t, x=x, u=np.array(us), energy=energy, rolling_residual=residual,
+                            position=x[:, 4:6].copy(), state_names=robot.state_names,
+                            control_names=robot.control_names, orientation=robot.orientation,
+                            params=robot.params.to_dict(), stop_reason=None)

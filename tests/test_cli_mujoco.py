@@ -40,3 +40,28 @@ def test_mpc_friction_without_mujoco__is_one_line_and_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--friction needs --plant mujoco" in err[0]
     assert not (tmp_path / "o").exists()
+
+
+def test_simulate_engine_mujoco__agrees_with_the_model_under_constant_torques(tmp_path):
+    import numpy as np
+
+    common = ["simulate", "--duration", "1", "--euler", "0,1.2,0", "--d", "0.6,0.3,0.3,0.3",
+              "--tau", "0.3,0,0,-0.3"]
+    assert _run([*common, "--engine", "mujoco", "--out", str(tmp_path / "mj")]) == 0
+    assert _run([*common, "--out", str(tmp_path / "model")]) == 0
+    mj = np.load(tmp_path / "mj" / "trajectory.npz")["position"]
+    model = np.load(tmp_path / "model" / "trajectory.npz")["position"]
+    # The model's run ends where a mass reaches its rail end (its last sample is that instant,
+    # off the grid); MuJoCo's stops take it there.
+    n = model.shape[0] - 1
+    model = model[:n]
+    assert n > 20
+    assert np.abs(model[-1] - model[0]).max() > 1e-3  # it rolls
+    assert np.abs(mj[:n] - model).max() < 1e-5
+
+
+def test_simulate_engine_mujoco__needs_the_quaternion_form(tmp_path, capsys):
+    assert _run(["simulate", "--engine", "mujoco", "--orientation", "euler", "--euler",
+                 "0,1.2,0", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--engine mujoco needs --orientation quaternion" in err[0]
