@@ -144,6 +144,13 @@ class EstimationModel:
                         _Fast(self.minus.map(n)), _Fast(self.plus.map(n + 1)))
         return cache[n]
 
+    def ekf_batch(self, n: int):
+        """``ekf_step`` folded over ``n`` samples (one call per control period)."""
+        cache = self.__dict__.setdefault("_batches", {})
+        if n not in cache:
+            cache[n] = _Fast(self.ekf_step.mapaccum(f"ekf_batch_{n}", n, [0, 1], [0, 1]))
+        return cache[n]
+
     def select(self, names: Sequence[str]) -> np.ndarray:
         """Row indices of the named measurements in the stacked outputs."""
         key = tuple(names)
@@ -373,6 +380,32 @@ class ExtendedKalmanFilter:
         p = self.P - gain @ ph.T
         self.P = 0.5 * (p + p.T)
         return float(innov @ sol[:, -1])
+
+    def run(self, us, dt: float, ys: Sequence[Mapping[str, np.ndarray]]) -> np.ndarray:
+        """:meth:`step` over several samples of length ``dt`` in one call (the same
+        arithmetic; less Python per sample)."""
+        m = self.model
+        n = len(ys)
+        if n == 0:
+            return self.x
+        ny = m.std.size
+        Y = np.zeros((ny, n))
+        mask = np.zeros((ny, n))
+        for k, y in enumerate(ys):
+            for name, v in y.items():
+                if name not in m.rows:
+                    raise ValueError(f"no measurement {name!r}; known: {', '.join(m.rows)}")
+                sl = m.rows[name]
+                Y[sl, k] = v
+                mask[sl, k] = 1.0
+        U = np.asarray(us, dtype=float).reshape(n, -1).T
+        x, P, nis = m.ekf_batch(n)(self.x, self.P, U, np.full((1, n), dt), Y, mask,
+                                   np.repeat(self._R[:, None], n, 1), np.tile(self.Qc, (1, n)))
+        # mapaccum returns every sample's state and covariance side by side: keep the last.
+        self.x = x.reshape(m.nx, n)[:, -1].copy()
+        self.P = P.reshape(m.ndx, m.ndx * n)[:, -m.ndx:].copy()
+        self.nis = float(np.ravel(nis)[-1])
+        return self.x
 
     def step(self, u, dt: float, y: Mapping[str, np.ndarray]) -> np.ndarray:
         """Predict over ``dt`` with ``u``, then correct with the readings at the end.

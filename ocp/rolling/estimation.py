@@ -409,14 +409,12 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
 
     def measure(x_true):
         t0 = time.perf_counter()
-        if estimator != "truth":
+        if estimator == "ekf" and buffer:
+            filt.run([u for u, _ in buffer], h, [y for _, y in buffer])
+        elif estimator == "mhe" and buffer:
             for u, y in buffer:
-                if estimator == "ekf":
-                    filt.step(u, h, y)
-                else:
-                    filt.add(u, h, y)
-            if estimator == "mhe" and buffer:
-                filt.solve()
+                filt.add(u, h, y)
+            filt.solve()
         times.append(time.perf_counter() - t0)
         buffer.clear()
         biases.append(sim.bias.copy())

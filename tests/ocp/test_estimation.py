@@ -149,3 +149,15 @@ def test_bad_inputs__raise_value_errors_naming_them():
     ekf = ExtendedKalmanFilter(est, x0=[0, 0], P0=[1, 1], process_noise=[1, 1])
     with pytest.raises(ValueError, match="no measurement 'gps'"):
         ekf.update({"gps": [1.0]}, [0.0])
+
+
+def test_ekf_run__equals_stepping_sample_by_sample():
+    est, us, ys = _linear_run(steps=12)
+    kw = dict(x0=[0.3, -0.2], P0=[1.0, 0.5], process_noise=[1e-3, 2e-2])
+    one, batch = ExtendedKalmanFilter(est, **kw), ExtendedKalmanFilter(est, **kw)
+    readings = [{"q": [y]} if k % 3 else {} for k, y in enumerate(ys)]  # some samples empty
+    for u, y in zip(us, readings):
+        one.step([u], DT, y)
+    batch.run(us[:, None], DT, readings)
+    np.testing.assert_allclose(batch.x, one.x, atol=1e-12)
+    np.testing.assert_allclose(batch.P, one.P, atol=1e-12)
