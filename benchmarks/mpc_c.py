@@ -17,7 +17,6 @@ and for the C variants where the time goes inside the call (linearise, condense,
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import logging
 import os
@@ -28,7 +27,13 @@ import numpy as np
 
 from ocp.rolling.planning import rest_state
 from ocp.rolling.references import benchmark_path
-from ocp.rolling.tracking import TrackingSpec, build_tracker, track, tracking_metrics
+from ocp.rolling.tracking import (
+    Tracker,
+    TrackingSpec,
+    build_tracker,
+    track,
+    tracking_metrics,
+)
 from ocp.rti_c import CondensedRtiController, CondensedRtiOptions
 from sphererobot import RobotParams, SphereRobot
 from sphererobot.plant import Plant
@@ -38,13 +43,15 @@ TORQUE_LIMIT = 5.0  # [N m]
 PLANT_TOL = 1e-10
 ACADOS_O2_MS = 1.48  # acados SQP_RTI on the same model and problem, -O2 (issue 12's text)
 
+NATIVE3 = ("-O3", "-march=native")
 VARIANTS = {
-    # label: (model flags, solver flags)
-    "condensed-c (model -O1 native, solver -O3 native)": (("-O1", "-march=native"),
-                                                          ("-O3", "-march=native")),
-    "condensed-c (model -O3 native, solver -O3 native)": (("-O3", "-march=native"),
-                                                          ("-O3", "-march=native")),
-    "condensed-c (model -O1, solver -O1, portable)": (("-O1",), ("-O1",)),
+    # label: CondensedRtiOptions
+    "condensed-c, 4 stages per vector (default)": CondensedRtiOptions(),
+    "condensed-c, scalar linearisation": CondensedRtiOptions(simd=False),
+    "condensed-c, scalar, model -O3 native": CondensedRtiOptions(
+        simd=False, model_flags=NATIVE3, solver_flags=NATIVE3),
+    "condensed-c, 4 per vector, portable -O1": CondensedRtiOptions(
+        model_flags=("-O1",), solver_flags=("-O1",)),
 }
 DEFAULT = next(iter(VARIANTS))
 
@@ -113,12 +120,11 @@ def main() -> None:
     if args.fresh:
         os.environ["SPHEREROBOT_CACHE"] = tempfile.mkdtemp(prefix="rti_c_bench_")
     controllers, builds = {}, {}
-    for label, (mflags, sflags) in VARIANTS.items():
+    for label, options in VARIANTS.items():
         if args.no_variants and label != DEFAULT:
             continue
         t0 = time.perf_counter()
-        controllers[label] = CondensedRtiController(tr, CondensedRtiOptions(
-            model_flags=mflags, solver_flags=sflags))
+        controllers[label] = CondensedRtiController(tr, options)
         builds[label] = time.perf_counter() - t0
         print(f"  built {label} in {builds[label]:.1f} s", flush=True)
 
@@ -138,7 +144,8 @@ def main() -> None:
     rows = {run.label: run.metrics() for run in runs}
 
     # The same C controller through the tracker's own loop (track), as the lead would hook it.
-    c_tracker = dataclasses.replace(tracker, controller=controllers[DEFAULT])
+    c_tracker = Tracker(robot=robot, spec=spec, controller=controllers[DEFAULT],
+                        rail_range=tracker.rail_range)
     result = track(c_tracker, reference, duration=args.duration, plant_tol=PLANT_TOL,
                    progress=False)
     tm = result.metrics()
@@ -172,7 +179,7 @@ def main() -> None:
     }
     print(f"\nstep time ratio C / tracker: {ratio:.2f} (call from Python: "
           f"{ours['call_median_s'] / base['call_median_s']:.2f}); builds: "
-          + ", ".join(f"{k.split('(')[1].rstrip(')')}: {v:.1f} s" for k, v in builds.items())
+          + ", ".join(f"{k.split(', ', 1)[1]}: {v:.1f} s" for k, v in builds.items())
           + (" (fresh cache)" if args.fresh else " (cache may hit)"))
     print("goals (issue 12): " + "; ".join(f"{k}: {'met' if v else 'NOT met'}"
                                            for k, v in goals.items()))

@@ -46,10 +46,14 @@ class CondensedRtiOptions:
         Cap on active-set changes per QP.
     model_flags, solver_flags : tuple of str
         C compiler flags of the generated model code and of the hand-written solver.
+    simd : bool
+        Linearise four stages at once in GCC vector types (GCC or clang); else CasADi's
+        scalar code stage by stage.
     """
 
     qp_tol: float = 1e-10
     qp_iter_max: int = 400
+    simd: bool = True
     model_flags: tuple[str, ...] = MODEL_FLAGS
     solver_flags: tuple[str, ...] = SOLVER_FLAGS
 
@@ -59,6 +63,8 @@ class CondensedRtiOptions:
         if isinstance(self.qp_iter_max, bool) or not isinstance(self.qp_iter_max, int) \
                 or self.qp_iter_max < 1:
             raise ValueError(f"qp_iter_max={self.qp_iter_max!r} must be an integer >= 1")
+        if not isinstance(self.simd, bool):
+            raise ValueError(f"simd={self.simd!r} must be a bool")
         for name in ("model_flags", "solver_flags"):
             v = getattr(self, name)
             if not isinstance(v, tuple) or not all(isinstance(f, str) for f in v):
@@ -81,7 +87,7 @@ class CondensedRtiController:
         self.transcription = tr = transcription
         self.options = o = options or CondensedRtiOptions()
         self.model = mf = ModelFunctions(tr)
-        self.sources = c_sources(mf, qp_tol=o.qp_tol, qp_iter_max=o.qp_iter_max)
+        self.sources = c_sources(mf, qp_tol=o.qp_tol, qp_iter_max=o.qp_iter_max, simd=o.simd)
         self.library = build_library(self.sources, model_flags=o.model_flags,
                                      solver_flags=o.solver_flags)
         lib = self._lib = ctypes.CDLL(str(self.library))
@@ -110,35 +116,65 @@ class CondensedRtiController:
         self._work_ptr = self._work.ctypes.data_as(ctypes.c_void_p)
         lib.rti_init(self._work_ptr)
         self._lbu, self._ubu = mf.lbu.copy(), mf.ubu.copy()
+        self._bounds_given = None  # the ``bounds`` last applied (None: the problem's)
         self._started = False  # False: no iterate yet; then whether to shift before a step
         self._have_w = False
         self.last_info = self._info.copy()
 
     # -- the C entry points ------------------------------------------------------------------
-    def _load(self, x, refs, params) -> None:
+    def _load(self, x, refs, params, bounds=None) -> None:
         tr = self.transcription
-        p = tr.parameters(np.asarray(x, dtype=float), refs)
-        nx = self.model.nx
+        p = tr.parameters(np.asarray(x, dtype=float), refs, params)
+        nx, nref = self.model.nx, (self.model.N + 1) * self.model.nr
         self._x[:] = p[:nx]
-        if self.model.nr:
-            self._refs[:] = p[nx:]
+        if nref:
+            self._refs[:] = p[nx:nx + nref]
         if self.model.np:
-            self._params[:] = self.model.p_default if params is None else \
-                np.asarray(params, dtype=float).ravel()
-        elif params is not None and np.size(params):
-            raise ValueError("params given but the model takes no parameters")
+            self._params[:] = p[nx + nref:]
+        if bounds is not self._bounds_given:
+            self._apply_bounds(bounds)
+
+    def _apply_bounds(self, bounds) -> None:
+        """Take ``MpcController.step``'s ``bounds`` (``lbw, ubw, lbg, ubg``): only the control
+        bounds may differ from the transcription's, the same at every stage."""
+        tr = self.transcription
+        if bounds is None:
+            lo, hi = self.model.lbu, self.model.ubu
+        else:
+            unknown = set(bounds) - {"lbw", "ubw", "lbg", "ubg"}
+            if unknown:
+                raise ValueError(f"bounds has keys {sorted(unknown)}; allowed: lbw, ubw, lbg, ubg")
+            lbw = np.asarray(bounds.get("lbw", tr.lbw), dtype=float).ravel()
+            ubw = np.asarray(bounds.get("ubw", tr.ubw), dtype=float).ravel()
+            if lbw.shape != (tr.nw,) or ubw.shape != (tr.nw,):
+                raise ValueError(f"bounds['lbw'] and ['ubw'] must have {tr.nw} entries")
+            for key in ("lbg", "ubg"):
+                if key in bounds and not np.array_equal(np.ravel(bounds[key]), getattr(tr, key)):
+                    raise ValueError(f"bounds[{key!r}] differs from the transcription's; the "
+                                     "condensed iteration takes control bounds only")
+            xi = tr.x_index.ravel()
+            if not (np.array_equal(lbw[xi], tr.lbw[xi]) and np.array_equal(ubw[xi], tr.ubw[xi])):
+                raise ValueError("bounds on the states are not allowed in the condensed "
+                                 "iteration (only control bounds)")
+            lo_k, hi_k = lbw[tr.u_index], ubw[tr.u_index]
+            if np.any(lo_k != lo_k[0]) or np.any(hi_k != hi_k[0]):
+                raise ValueError("the condensed iteration takes the same control bounds at "
+                                 "every stage")
+            lo, hi = lo_k[0], hi_k[0]
+        self.set_control_bounds(lo, hi)
+        self._bounds_given = bounds
 
     def _call(self, shift: bool) -> int:
         x, r, p, w, u, info = self._args
         return int(self._lib.rti_step(x, r, p, int(shift), w, u, info, self._work_ptr))
 
-    def condensed_qp(self, x_measured, refs=None, w=None, *, params=None):
+    def condensed_qp(self, x_measured, refs=None, w=None, *, params=None, bounds=None):
         """The condensed QP at ``w`` (default the current iterate) with x_0 = ``x_measured``.
 
         Returns ``(H, g, lb, ub)``: ``min 1/2 d'H d + g'd, lb <= d <= ub`` in the control
         steps ``d`` (N*nu, stage-major), as ``rti_step`` builds it.
         """
-        self._load(x_measured, refs, params)
+        self._load(x_measured, refs, params, bounds)
         w = self._w if w is None else np.ascontiguousarray(w, dtype=float)
         n = self.model.N * self.model.nu
         H, g, lb, ub = np.zeros((n, n)), np.zeros(n), np.zeros(n), np.zeros(n)
@@ -208,10 +244,11 @@ class CondensedRtiController:
             self._w[:] = self.transcription.initial_guess(self._x)
             self._have_w = True
 
-    def warm_up(self, x0, refs=None, iterations: int = 30, *, params=None) -> int:
+    def warm_up(self, x0, refs=None, iterations: int = 30, *, params=None,
+                bounds=None) -> int:
         """Iterate at ``(x0, refs)`` without shifting until the step is below 1e-8 (as
         :meth:`ocp.mpc.MpcController.warm_up`); the first :meth:`step` does not shift."""
-        self._load(x0, refs, params)
+        self._load(x0, refs, params, bounds)
         self._ensure_w()
         done = 0
         for _ in range(iterations):
@@ -234,9 +271,23 @@ class CondensedRtiController:
         """A copy of the current iterate."""
         return self._w.copy()
 
-    def step(self, x_measured, refs=None, *, params=None) -> MpcStep:
-        """One control period: the control to apply now (see ``MpcController.step``)."""
-        self._load(x_measured, refs, params)
+    def step(self, x_measured, refs=None, *, params=None, bounds=None) -> MpcStep:
+        """One control period: the control to apply now.
+
+        Parameters
+        ----------
+        x_measured : array_like (nx)
+            The measured (or estimated) state.
+        refs : array_like (N+1, n_ref), optional
+            The references at the nodes of the horizon starting now.
+        params : array_like, optional
+            The predictor's model parameters (default: the model's ``p_default``).
+        bounds : mapping, optional
+            ``lbw, ubw`` (and ``lbg, ubg``, unchanged) as for ``MpcController.step``: other
+            control bounds, the same at every stage. The same object as the previous step's
+            costs nothing.
+        """
+        self._load(x_measured, refs, params, bounds)
         self._ensure_w()
         start = time.perf_counter()
         status = self._call(self._started)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .build import MODEL_FLAGS, SOLVER_FLAGS, c_sources
-from .controller import CondensedRtiController
+from .controller import CondensedRtiController, CondensedRtiOptions
 from .model import ModelFunctions
 
 __all__ = ["ControllerExport", "export_controller"]
@@ -112,10 +112,13 @@ int main(int argc, char** argv) {
 MAKEFILE = """# Per-file flags: the large generated model code compiles fast at a low level; the small
 # solver pays for vectorisation.
 CC ?= gcc
-closed_loop: main.c rti_model.o rti_solver.o rti_controller.h
-\t$(CC) -O2 main.c rti_model.o rti_solver.o -lm -o closed_loop
+OBJ = {objects}
+closed_loop: main.c $(OBJ) rti_controller.h
+\t$(CC) -O2 main.c $(OBJ) -lm -o closed_loop
 rti_model.o: rti_model.c
 \t$(CC) -c {model_flags} rti_model.c -o rti_model.o
+rti_simd.o: rti_simd.c
+\t$(CC) -c {model_flags} rti_simd.c -o rti_simd.o
 rti_solver.o: rti_solver.c
 \t$(CC) -c {solver_flags} rti_solver.c -o rti_solver.o
 """
@@ -164,8 +167,9 @@ def export_controller(tracker, out_dir: str | Path, *, reference=None, x0=None,
         else None
     mf = controller.model if controller is not None else ModelFunctions(tr)
     opts = controller.options if controller is not None else None
-    src = c_sources(mf, qp_tol=opts.qp_tol if opts else 1e-10,
-                    qp_iter_max=opts.qp_iter_max if opts else 400, extra=(mf.plant,))
+    opts = opts or CondensedRtiOptions()
+    src = c_sources(mf, qp_tol=opts.qp_tol, qp_iter_max=opts.qp_iter_max, simd=opts.simd,
+                    extra=(mf.plant,))
     if reference is None or x0 is None:
         from ..rolling.planning import rest_state
         from ..rolling.references import benchmark_path
@@ -187,6 +191,7 @@ def export_controller(tracker, out_dir: str | Path, *, reference=None, x0=None,
     files = {
         "rti_model.c": src.model,
         "rti_solver.c": src.solver,
+        **({"rti_simd.c": src.simd} if src.simd else {}),
         "rti_controller.h": HEADER.format(N=mf.N, nx=mf.nx, nu=mf.nu, nr=mf.nr, np=mf.np,
                                           nw=tr.nw, dt=float(dt)),
         "main.c": MAIN,
@@ -195,8 +200,10 @@ def export_controller(tracker, out_dir: str | Path, *, reference=None, x0=None,
     }
     model_flags = tuple(f for f in MODEL_FLAGS if not (portable and f.startswith("-march")))
     solver_flags = tuple(f for f in SOLVER_FLAGS if not (portable and f.startswith("-march")))
+    objects = ["rti_model.o", *(["rti_simd.o"] if src.simd else []), "rti_solver.o"]
     files["Makefile"] = MAKEFILE.format(model_flags=" ".join(model_flags),
-                                        solver_flags=" ".join(solver_flags))
+                                        solver_flags=" ".join(solver_flags),
+                                        objects=" ".join(objects))
     files["README.txt"] = (
         "The condensed real-time iteration of ocp.rti_c, exported.\n\n"
         "  make            builds closed_loop (or the three commands below)\n"
@@ -208,7 +215,9 @@ def export_controller(tracker, out_dir: str | Path, *, reference=None, x0=None,
     for name, text in files.items():
         (out / name).write_text(text)
     build = (("gcc", "-c", *model_flags, "rti_model.c", "-o", "rti_model.o"),
+             *([("gcc", "-c", *model_flags, "rti_simd.c", "-o", "rti_simd.o")]
+               if src.simd else []),
              ("gcc", "-c", *solver_flags, "rti_solver.c", "-o", "rti_solver.o"),
-             ("gcc", "-O2", "main.c", "rti_model.o", "rti_solver.o", "-lm", "-o", "closed_loop"))
+             ("gcc", "-O2", "main.c", *objects, "-lm", "-o", "closed_loop"))
     log.info("exported the controller to %s", out)
     return ControllerExport(out_dir=out, files=tuple(files), build=build, steps=steps)

@@ -8,7 +8,6 @@ NLP), so they can be generated into one C file with the solver that uses them.
 
 from __future__ import annotations
 
-import inspect
 import math
 
 import casadi as ca
@@ -41,13 +40,6 @@ def supported(tr: Transcription) -> None:
             raise ValueError(f"the condensed real-time iteration cannot take {what}")
 
 
-def _n_args(fn) -> int:
-    try:
-        return len(inspect.signature(fn).parameters)
-    except (TypeError, ValueError):
-        return -1
-
-
 class ModelFunctions:
     """The generated Functions and the sizes the C driver is configured with.
 
@@ -68,34 +60,31 @@ class ModelFunctions:
         self.N, self.nx, self.nu, self.nr = pr.intervals, m.nx, m.nu, pr.n_ref
         self.dt = pr.horizon / pr.intervals
         self.substeps = tr.method.substeps
-        self.np = int(getattr(m, "np", 0) or 0) if m.f.n_in() >= 3 else 0
-        p_default = getattr(m, "p_default", None)
-        self.p_default = np.zeros(self.np) if p_default is None or self.np == 0 \
-            else np.asarray(p_default, float).ravel()
+        # theta, the model's parameters, is an input of every generated Function (size 0 for
+        # a model without parameters), so one compiled controller serves every design.
+        self.np = pr.n_param
+        self.p_default = np.zeros(self.np) if pr.param_default is None else \
+            np.array(pr.param_default, dtype=float)
         nx, nu, nr = self.nx, self.nu, self.nr
         x, u, r, p = (ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("r", nr),
                       ca.SX.sym("p", self.np))
 
-        def f(xa, ua):
-            return m.f(xa, ua, p) if self.np else m.f(xa, ua)
+        def f(xa, ua, pa):
+            return m.f(xa, ua, pa) if self.np else m.f(xa, ua)
 
-        xf, jac_x, jac_u = _rk4_chain(f, x, u, self.dt, self.substeps, nx, nu)
+        xf, jac_x, jac_u = _rk4_chain(f, x, u, p, self.dt, self.substeps, nx, nu)
         opts = {"cse": True}
         self.stage_lin = ca.Function(PREFIX + "stage_lin", [x, u, p],
                                      [xf, ca.densify(jac_x), ca.densify(jac_u)],
                                      ["x", "u", "p"], ["xf", "A", "B"], opts)
         h = ca.SX.sym("dt")
-        xh, _, _ = _rk4_chain(f, x, u, h, self.substeps, nx, nu, derivatives=False)
+        xh, _, _ = _rk4_chain(f, x, u, p, h, self.substeps, nx, nu, derivatives=False)
         self.plant = ca.Function(PREFIX + "plant", [x, u, h, p], [xh],
                                  ["x0", "u", "dt", "p"], ["xf"], opts)
 
-        def residual(fn, *args):
-            with_p = _n_args(fn) == len(args) + 1 and self.np
-            return ca.SX(fn(*args, p) if with_p else fn(*args))
-
         z = ca.vertcat(x, u)
         if pr.stage_residual is not None:
-            res = math.sqrt(self.dt) * residual(pr.stage_residual, x, u, r)
+            res = math.sqrt(self.dt) * ca.SX(pr.callback("stage_residual")(x, u, r, p))
         else:
             res = ca.SX(0, 1)
         J = ca.jacobian(res, z)
@@ -106,7 +95,7 @@ class ModelFunctions:
                                       [ca.densify(b) for b in blocks],
                                       ["x", "u", "r", "p"], ["Q", "S", "R", "q", "s"], opts)
         if pr.terminal_residual is not None:
-            resN = residual(pr.terminal_residual, x, r)
+            resN = ca.SX(pr.callback("terminal_residual")(x, r, p))
         else:
             resN = ca.SX(0, 1)
         JN = ca.jacobian(resN, x)
@@ -128,13 +117,13 @@ def model_functions(tr: Transcription) -> ModelFunctions:
     return ModelFunctions(tr)
 
 
-def _rk4_chain(f, x, u, h, substeps, nx, nu, derivatives=True):
+def _rk4_chain(f, x, u, p, h, substeps, nx, nu, derivatives=True):
     """RK4 with ``substeps`` sub-steps of ``h / substeps``, and ``d xf / d(x, u)`` by the chain
     rule through its stages (as :func:`ocp.integrators.rk4_step_jacobian`, here with the step
     length a constant so that the derivative in dt is not formed)."""
-    xv, uv = ca.SX.sym("xv", nx), ca.SX.sym("uv", nu)
-    fx = f(xv, uv)
-    jf = ca.Function("jf", [xv, uv], [fx, ca.jacobian(fx, ca.vertcat(xv, uv))])
+    xv, uv, pv = ca.SX.sym("xv", nx), ca.SX.sym("uv", nu), ca.SX.sym("pv", p.numel())
+    fx = f(xv, uv, pv)
+    jf = ca.Function("jf", [xv, uv, pv], [fx, ca.jacobian(fx, ca.vertcat(xv, uv))])
     hs = h / substeps
     du = ca.horzcat(ca.DM.zeros(nu, nx), ca.DM.eye(nu))
     jx = ca.horzcat(ca.DM.eye(nx), ca.DM.zeros(nx, nu))
@@ -142,8 +131,8 @@ def _rk4_chain(f, x, u, h, substeps, nx, nu, derivatives=True):
 
     def stage(xa, ja):
         if not derivatives:
-            return f(xa, u), None
-        k, a = jf(xa, u)
+            return f(xa, u, p), None
+        k, a = jf(xa, u, p)
         return k, ca.mtimes(a, ca.vertcat(ja, du))
 
     for _ in range(substeps):

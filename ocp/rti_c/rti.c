@@ -41,6 +41,11 @@ typedef long long int rti_int;
 int rti_stage_lin(const double** arg, double** res, rti_int* iw, double* w, int mem);
 int rti_stage_cost(const double** arg, double** res, rti_int* iw, double* w, int mem);
 int rti_term_cost(const double** arg, double** res, rti_int* iw, double* w, int mem);
+#ifdef RTI_SIMD
+void rti_stage_lin_lanes(const double* const* x, const double* const* u, const double* p,
+                         double* const* xf, double* const* A, double* const* B,
+                         double* scratch);
+#endif
 
 typedef struct {
   /* stage data of the linearisation */
@@ -59,6 +64,10 @@ typedef struct {
   /* CasADi */
   double lbu[NU], ubu[NU];  /* the control bounds in force */
   double cw[RTI_SZ_W];
+#ifdef RTI_SIMD
+  double lane_xf[RTI_SIMD][NX], pad_A[NX * NX], pad_B[NX * NU];
+  double simd[RTI_SIMD_WORK];
+#endif
   rti_int ciw[RTI_SZ_IW + 1];
 } rti_work;
 
@@ -353,14 +362,37 @@ static int linearise(const double* w, const double* refs, const double* params,
                      rti_work* ws) {
   const double* arg[4];
   double* res[5];
+#ifdef RTI_SIMD
+  /* RTI_SIMD stages at once; the last group repeats the last stage into scratch outputs */
+  for (int k0 = 0; k0 < NN; k0 += RTI_SIMD) {
+    const double *xl[RTI_SIMD], *ul[RTI_SIMD];
+    double *fl[RTI_SIMD], *Al[RTI_SIMD], *Bl[RTI_SIMD];
+    for (int l = 0; l < RTI_SIMD; ++l) {
+      const int k = k0 + l < NN ? k0 + l : NN - 1;
+      xl[l] = w + k * NS;
+      ul[l] = xl[l] + NX;
+      fl[l] = ws->lane_xf[l];
+      Al[l] = k0 + l < NN ? ws->A[k] : ws->pad_A;
+      Bl[l] = k0 + l < NN ? ws->B[k] : ws->pad_B;
+    }
+    rti_stage_lin_lanes(xl, ul, params, fl, Al, Bl, ws->simd);
+    for (int l = 0; l < RTI_SIMD && k0 + l < NN; ++l) {
+      const double* xnext = w + (k0 + l + 1) * NS;
+      for (int i = 0; i < NX; ++i) ws->c[k0 + l][i] = ws->lane_xf[l][i] - xnext[i];
+    }
+  }
+#endif
   for (int k = 0; k < NN; ++k) {
     const double* xk = w + k * NS;
     const double* uk = xk + NX;
+#ifndef RTI_SIMD
     arg[0] = xk; arg[1] = uk; arg[2] = params;
     res[0] = ws->xf; res[1] = ws->A[k]; res[2] = ws->B[k];
     if (rti_stage_lin(arg, res, ws->ciw, ws->cw, 0)) return 3;
     const double* xnext = w + (k + 1) * NS;
     for (int i = 0; i < NX; ++i) ws->c[k][i] = ws->xf[i] - xnext[i];
+#endif
+    arg[0] = xk; arg[1] = uk;
     arg[2] = refs_at(refs, k); arg[3] = params;
     res[0] = ws->Q[k]; res[1] = ws->S[k]; res[2] = ws->R[k]; res[3] = ws->q[k];
     res[4] = ws->s[k];

@@ -34,6 +34,11 @@ def di() -> CondensedRtiController:
     return CondensedRtiController(ocp.transcribe(_di()))
 
 
+def _advance(tr, x, u, dt):
+    """The transcription's own RK4 step (the model's default parameters)."""
+    return np.asarray(tr.step(x, u, dt, tr.model_parameters(None))[0]).ravel()
+
+
 def _reference_qp(H, g, lb, ub, A=None, lba=None, uba=None, eps=1e-11):
     """OSQP to ``eps`` with its polishing (an equality-constrained solve on its active set).
 
@@ -161,7 +166,7 @@ def _check_loop_against_full_qps(c, refs_at, x0, steps, dt, osqp_at=()):
             # 1e-11 is out of OSQP's reach on these (it gives up); 1e-9 polishes to ~1e-9
             ref = _reference_qp(h, q, lbw, ubw, A, b, b, eps=1e-9)
             worst = max(worst, np.max(np.abs(dw - ref)))
-        x = np.asarray(tr.step(x, step.u, dt)[0]).ravel()
+        x = _advance(tr, x, step.u, dt)
     return kkt, worst, active
 
 
@@ -190,7 +195,7 @@ def test_torques__match_mpc_controller_to_hpipms_tolerance(di):
         assert a.success and b.success
         worst = max(worst, np.max(np.abs(a.u - b.u)))
         saturated += int(np.any(np.abs(a.u) >= U_MAX - 1e-12))
-        x = np.asarray(tr.step(x, a.u, DT)[0]).ravel()
+        x = _advance(tr, x, a.u, DT)
     assert saturated >= 5  # the bounds were active in the test
     assert worst <= 1e-3
 
@@ -214,14 +219,25 @@ def test_control_bounds__set_at_run_time_act_as_built_in_ones(di):
         for k in range(30):
             a, b = di.step(x_a, _step_reference(k)), built.step(x_b, _step_reference(k))
             np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)
-            x_a = np.asarray(di.transcription.step(x_a, a.u, DT)[0]).ravel()
-            x_b = np.asarray(built.transcription.step(x_b, b.u, DT)[0]).ravel()
+            x_a = _advance(di.transcription, x_a, a.u, DT)
+            x_b = _advance(built.transcription, x_b, b.u, DT)
         assert np.max(np.abs(a.u)) <= 1.0
         with pytest.raises(ValueError, match="lbu <= ubu"):
             di.set_control_bounds([1.0, 0.0], [0.0, 0.0])
     finally:
         di.set_control_bounds([-U_MAX] * 2, [U_MAX] * 2)
     np.testing.assert_array_equal(di.control_bounds[1], [U_MAX] * 2)
+
+
+def test_scalar_linearisation__gives_the_vectorised_ones_torques(di):
+    scalar = CondensedRtiController(di.transcription, CondensedRtiOptions(simd=False))
+    assert di.sources.simd and not scalar.sources.simd
+    di.reset()
+    x = np.zeros(4)
+    for k in range(30):
+        a, b = di.step(x, _step_reference(k)), scalar.step(x, _step_reference(k))
+        np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12)
+        x = _advance(di.transcription, x, a.u, DT)
 
 
 @pytest.mark.skipif(shutil.which("nm") is None, reason="needs nm")
@@ -244,7 +260,7 @@ def test_unsupported_problem__raises_naming_what(extra, what):
 
 
 @pytest.mark.parametrize("kwargs", [{"qp_tol": 0.0}, {"qp_iter_max": 0},
-                                    {"model_flags": "-O1"}])
+                                    {"model_flags": "-O1"}, {"simd": 1}])
 def test_options__reject_bad_values(kwargs):
     with pytest.raises(ValueError, match=next(iter(kwargs))):
         CondensedRtiOptions(**kwargs)
@@ -299,7 +315,7 @@ def test_robot_torques__agree_with_the_rti_tracker(robot_case):
         a, b = c.step(x, refs), ref.step(x, refs)
         assert a.success and b.success
         diffs.append(np.max(np.abs(a.u - b.u)))
-        x = np.asarray(tr.step(x, a.u, tracker.spec.dt)[0]).ravel()
+        x = _advance(tr, x, a.u, tracker.spec.dt)
     assert np.median(diffs) <= 1e-5 and np.max(diffs) <= 0.1
 
 
@@ -311,10 +327,12 @@ def test_exported_closed_loop__compiled_with_gcc_matches_python(robot_case, tmp_
     tracker, c, x0, path = robot_case
     steps = 50
     ex = export_controller(tracker, tmp_path, reference=path, x0=x0, steps=steps)
-    # The model file at -O0 (4 s against 29 s at -O1): this checks the exported C, not its
-    # speed; the solver and main.c with the export's own flags.
-    model = ("gcc", "-c", "-O0", "rti_model.c", "-o", "rti_model.o")
-    for cmd in (model, *ex.build[1:]):
+    # The generated model files at -O0 (4 s against 30 s at -O1): this checks the exported C,
+    # not its speed; the solver and main.c with the export's own flags.
+    generated = ("rti_model.c", "rti_simd.c")
+    fast = [("gcc", "-c", "-O0", c, "-o", c[:-2] + ".o") for c in generated
+            if (tmp_path / c).exists()]
+    for cmd in (*fast, *(c for c in ex.build if c[-3] not in generated)):
         subprocess.run(cmd, cwd=tmp_path, check=True, capture_output=True)
     out = subprocess.run(["./closed_loop", "scenario.txt"], cwd=tmp_path, check=True,
                          capture_output=True, text=True).stdout.split("\n")
