@@ -124,7 +124,7 @@ def test_mhe_on_the_robot__agrees_with_the_ekf(robot):
     assert np.abs(xm[-1, 4:6] - xs[-1, 4:6]).max() < 5e-3
 
 
-def test_closed_loop_on_the_ekf__tracks_and_reports_estimation_errors(robot):
+def test_closed_loop_on_the_ekf__tracks_and_reports_estimation_errors(robot, tmp_path):
     tracker = build_tracker(robot, TrackingSpec(rail_range=(0.01, 0.9), torque_limit=5.0))
     kw = dict(duration=2.0, sensors=SensorSpec(position_rate_hz=10.0), progress=False)
     ekf = track_estimated(tracker, benchmark_path(), estimator="ekf", **kw)
@@ -136,6 +136,16 @@ def test_closed_loop_on_the_ekf__tracks_and_reports_estimation_errors(robot):
     assert 0 < m["rms_orientation_error_rad"] < 0.02
     assert mt["rms_position_error_m"] == 0 and mt["rms_orientation_error_rad"] == 0
     assert ekf.x_est.shape == (40, 20) and ekf.estimator_time.shape == (40,)
+    import json
+
+    path = tmp_path / "mpc.json"
+    ekf.save(path)
+    data = json.loads(path.read_text())
+    for key in ("rms_tracking_error_m", "rms_orientation_error_rad", "rms_position_error_m",
+                "rms_velocity_error_mps", "estimator_time_median_s", "x_est", "position_std_m",
+                "orientation_error_rad", "sensors", "estimator"):
+        assert key in data, key
+    assert data["rms_position_error_m"] == pytest.approx(m["rms_position_error_m"])
     with pytest.raises(ValueError, match="whole multiple"):
         track_estimated(tracker, benchmark_path(), duration=1.0,
                         sensors=SensorSpec(rate_hz=30.0), progress=False)
