@@ -28,6 +28,8 @@ from sphererobot.cli import (
     positive_int,
 )
 
+from .cli_terrain import add_terrain, terrain_from_args
+
 __all__ = ["add_plan", "run_plan"]
 
 log = logging.getLogger(__name__)
@@ -84,6 +86,7 @@ def add_plan(sub) -> None:
                    help="replay the torques open loop and report the miss: on the model with "
                         "cvodes (--verify or --verify model), or in MuJoCo, an independent "
                         "multibody engine (--verify mujoco, the 'mujoco' extra)")
+    add_terrain(p)
     p.set_defaults(run=run_plan)
 
 
@@ -107,7 +110,7 @@ def _check_points(args) -> None:
                        f"{args.intervals} (at least {len(args.through) + 2})")
 
 
-def _task(args, params):
+def _task(args, params, obstacles=(), margin=0.0):
     from .rolling.planning import RollTask, default_substeps
 
     _check_points(args)
@@ -131,20 +134,24 @@ def _task(args, params):
         minimum_time=args.minimum_time, intervals=args.intervals, substeps=args.substeps,
         waypoints=tuple(tuple(w) for w in args.through),
         rail_range=tuple(args.rail_range) if args.rail_range is not None else None,
-        torque_limit=args.torque_limit, no_slip=args.no_slip)
+        torque_limit=args.torque_limit, no_slip=args.no_slip, obstacles=obstacles,
+        obstacle_margin=margin)
 
 
 def run_plan(args) -> int:
     from sphererobot import RobotParams, SphereRobot
 
     from .rolling.planning import build_planner
+    from .rolling.terrain import check_clear
     from .rolling.runs import plan_roll, save_plan
 
     guard = args.guard
     with inputs():  # building checks the task against the robot (rail margins, waypoints)
         params = RobotParams.preset(args.preset)
-        task = _task(args, params)
-        robot = SphereRobot(params, "quaternion")
+        floor, obstacles, margin = terrain_from_args(args)
+        task = _task(args, params, obstacles, margin)
+        check_clear(obstacles, (0.0, 0.0), params.radius, margin, "start")
+        robot = SphereRobot(params, "quaternion", floor=floor)
         start = time.perf_counter()
         planner = build_planner(robot, task, args.solver)
         build_s = time.perf_counter() - start

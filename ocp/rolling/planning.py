@@ -490,14 +490,29 @@ def path_length(start, task: RollTask) -> float:
 SUSTAINED_ACCELERATION = 0.5
 
 
+def slope_acceleration(params: RobotParams, rail_range: tuple[float, float],
+                       slope_deg: float = 0.0) -> float:
+    """:func:`max_acceleration` left on a slope [m/s^2], 0 beyond :func:`holding_slope`.
+
+    Holding against the slope takes ``R sin(alpha)`` of the centre-of-mass offset ``delta``;
+    only the rest drives or brakes the roll (uphill it drives, downhill it brakes the stop),
+    so the cap scales by ``1 - R sin(alpha) / delta``.
+    """
+    delta = max_com_offset(params, rail_range)
+    spare = 1.0 - params.radius * math.sin(math.radians(slope_deg)) / delta if delta > 0 \
+        else 0.0
+    return max(spare, 0.0) * max_acceleration(params, rail_range)
+
+
 def least_horizon(params: RobotParams, rail_range: tuple[float, float],
-                  length: float) -> float:
+                  length: float, slope_deg: float = 0.0) -> float:
     """An estimate of the shortest rest-to-rest roll over ``length`` metres [s].
 
-    Bang-bang at the sustained acceleration ``SUSTAINED_ACCELERATION * a_max``:
-    ``2 sqrt(s / a)``; ``inf`` where gravity gives no acceleration.
+    Bang-bang at the sustained acceleration ``SUSTAINED_ACCELERATION * a``, ``a`` the cap of
+    :func:`slope_acceleration` on a floor inclined by ``slope_deg``: ``2 sqrt(s / a)``;
+    ``inf`` where gravity gives no acceleration.
     """
-    a = SUSTAINED_ACCELERATION * max_acceleration(params, rail_range)
+    a = SUSTAINED_ACCELERATION * slope_acceleration(params, rail_range, slope_deg)
     if not a > 0:
         return math.inf
     return 2.0 * math.sqrt(max(length, 0.0) / a)
@@ -540,9 +555,9 @@ def infeasibility_message(robot: SphereRobot, task: RollTask, x0: np.ndarray,
     start = x0[[robot.index("x"), robot.index("y")]]
     dist = path_length(start, task)
     T = task.max_horizon if task.minimum_time else task.horizon
-    a_max = max_acceleration(p, rails)
+    a_max = slope_acceleration(p, rails, floor.slope_deg)
     delta = max_com_offset(p, rails)
-    t_min = least_horizon(p, rails, dist)
+    t_min = least_horizon(p, rails, dist, floor.slope_deg)
     status = result.status
     solver_says = "infeasible" in status.lower()
     head = f"no plan found (solver status: {status})"
@@ -553,8 +568,11 @@ def infeasibility_message(robot: SphereRobot, task: RollTask, x0: np.ndarray,
         else ""
     text = (f"{head}. The target ({task.end_point[0]:g}, {task.end_point[1]:g}) m is "
             f"{dist:.3g} m away{via}; the centre of mass can shift at most {delta / p.radius:.3f} R from "
-            f"the centre, which caps the acceleration near {a_max:.3g} m/s^2 (about half of "
-            f"that sustained), so rest to rest it needs about {t_min:.3g} s")
+            f"the centre, which caps the acceleration near {a_max:.3g} m/s^2"
+            + (f" on the {floor.slope_deg:g} deg slope (holding against it takes "
+               f"{p.radius * math.sin(math.radians(floor.slope_deg)) / delta:.0%} of the "
+               "shift)" if not floor.level else "")
+            + f" (about half of that sustained), so rest to rest it needs about {t_min:.3g} s")
     beyond = T < t_min
     if beyond:
         text += (f": {T:g} s is too short, the target is beyond what this robot can do in "

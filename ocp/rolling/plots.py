@@ -24,7 +24,7 @@ from sphererobot.plotting import MASS_MARKERS, mass_style, outside_legend, plot_
 
 from .planning import Plan
 
-__all__ = ["centre_velocity", "plan_figure", "plot_plan_masses", "plot_plan_path",
+__all__ = ["centre_velocity", "draw_terrain", "plan_figure", "plot_plan_masses", "plot_plan_path",
            "plot_plan_torques", "plot_plan_velocity", "save_plan_figure"]
 
 
@@ -52,6 +52,31 @@ def centre_velocity(plan: Plan, robot: SphereRobot | None = None) -> np.ndarray:
         return v
     pos = r.x[:, [names.index("x"), names.index("y")]]
     return np.gradient(pos, r.t, axis=0)
+
+
+def draw_terrain(ax, obstacles=(), floor=None, radius: float | None = None,
+                 margin: float = 0.0):
+    """Draw the obstacles (grey discs, and dashed where the centre must stay outside,
+    ``radius + R + margin``) and the downhill direction of an inclined floor (an arrow in the
+    corner, with the slope in degrees) on the path axes ``ax``."""
+    for j, o in enumerate(obstacles):
+        ax.add_patch(Circle((o.x, o.y), o.radius, color="0.6", alpha=0.8, zorder=1,
+                            label="obstacle" if j == 0 else None))
+        if radius is not None:
+            ax.add_patch(Circle((o.x, o.y), o.radius + radius + margin, fill=False, ls="--",
+                                color="0.5", lw=0.8, zorder=1,
+                                label="keep-out of the centre" if j == 0 else None))
+            # The dashed circle must be in view: autoscale does not see patches.
+            ax.update_datalim([(o.x - o.radius - radius - margin, o.y - o.radius - radius),
+                               (o.x + o.radius + radius + margin, o.y + o.radius + radius)])
+    if floor is not None and not floor.level:
+        d = floor.downhill()
+        ax.annotate("", xy=(0.9 + 0.06 * d[0], 0.88 + 0.06 * d[1]),
+                    xytext=(0.9 - 0.06 * d[0], 0.88 - 0.06 * d[1]), xycoords="axes fraction",
+                    arrowprops={"arrowstyle": "->", "color": "tab:brown", "lw": 1.5})
+        ax.text(0.9, 0.78, f"downhill\n{floor.slope_deg:g} deg", transform=ax.transAxes,
+                ha="center", va="top", fontsize=7, color="tab:brown")
+    return ax
 
 
 def _glyph_radius(span: float, radius: float) -> float:
@@ -105,6 +130,7 @@ def plot_plan_path(plan: Plan, ax=None, *, robot: SphereRobot | None = None,
                           "alpha": 0.8})
     ax.plot(*pos[0], "go", ms=6, label="start", zorder=5)
     ax.plot(*plan.task.end_point, "r*", ms=11, label="target", zorder=5)
+    draw_terrain(ax, plan.task.obstacles, plan.floor, R, plan.task.obstacle_margin)
     if plan.task.waypoints:
         w = np.asarray(plan.task.waypoints)
         ax.plot(w[:, 0], w[:, 1], "mx", ms=8, mew=2, label="waypoints", zorder=5)
