@@ -5,6 +5,12 @@ The step is named like ``casadi.integrator`` so the two are interchangeable: inp
 model's parameters, empty for a model ``f(x, u)``), outputs ``xf`` (the state after dt) and
 ``xs`` (the nx x (substeps - 1) states at the ends of the inner sub-steps, time-ordered, used
 to bound the state between shooting nodes).
+
+The robot's own ``SphereRobot.F`` is the same RK4 (the tests hold the two equal to 1e-15), built
+a second time in the model because ``sphererobot`` does not import ``ocp``: the model offers a
+step of its own to any user, while this one is the step of any model, with the inner states
+``xs`` the transcription bounds and the hand-written Jacobian (:func:`rk4_step_jacobian`) the
+solvers use. :func:`compiled_step` gives that fast step, compiled, for one's own CasADi code.
 """
 
 from __future__ import annotations
@@ -13,7 +19,7 @@ from typing import Literal
 
 import casadi as ca
 
-__all__ = ["make_step"]
+__all__ = ["compiled_step", "make_step", "rk4_step_jacobian"]
 
 IntegratorName = Literal["rk4", "collocation"]
 
@@ -141,3 +147,38 @@ def rk4_step_jacobian(f: ca.Function, nx: int, nu: int, substeps: int = 1) -> ca
     out_xs = ca.SX.sym("out_xs", nx, n_inner)
     return ca.Function(reference.name(), [x, u, p, th, out_xf, out_xs], outs,
                        reference.name_in(), reference.name_out())
+
+
+def compiled_step(model, substeps: int = 2) -> ca.Function:
+    """The RK4 step of ``model`` compiled to C with its chain-rule Jacobian, as the solvers use it.
+
+    For one's own CasADi problems (``casadi.Opti``, ``nlpsol``): calls on symbols are calls of
+    the compiled library, and so are their first derivatives, which is what makes the toolkit's
+    planner fast (about 10 times faster than calling the model's own ``F`` inside ``Opti`` on
+    the robot). There are no second derivatives: use a Gauss-Newton Hessian
+    (``notebooks/04_your_own_casadi``) or IPOPT's ``hessian_approximation="limited-memory"``.
+
+    Parameters
+    ----------
+    model : an object with ``f`` (``(x, u)`` or ``(x, u, theta) -> xdot``), ``nx`` and ``nu``,
+        as :class:`sphererobot.SphereRobot`.
+    substeps : RK4 sub-steps per step, >= 1.
+
+    Returns
+    -------
+    casadi.Function
+        ``F(x0, u, p, theta) -> (xf, xs)``: ``p`` the step length [s], ``theta`` the model's
+        parameters (``model.p_default`` for the model's own); ``xf`` the state after ``p``,
+        ``xs`` the inner sub-steps' states. Cached in the compile cache (:mod:`ocp.compile`);
+        the interpreted step, with a warning, where no C compiler is found.
+    """
+    from .compile import compile_function
+
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+        raise ValueError(f"substeps={substeps!r} must be an integer >= 1")
+    for name in ("f", "nx", "nu"):
+        if not hasattr(model, name):
+            raise ValueError(f"model has no {name!r}; a model offers f, nx and nu")
+    step = make_step(model.f, model.nx, model.nu, "rk4", substeps, theta_differentiable=False)
+    return compile_function(step.expand(),
+                            jacobian=rk4_step_jacobian(model.f, model.nx, model.nu, substeps))

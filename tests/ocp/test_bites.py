@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import ocp
-from ocp.integrators import make_step, rk4_step_jacobian
+from ocp.integrators import compiled_step, make_step, rk4_step_jacobian
 from ocp.rolling.tracking import TrackingSpec, build_tracker, tracking_residuals
 from sphererobot import RobotParams, SphereRobot
 
@@ -87,6 +87,26 @@ def test_model_step__equals_the_ocp_step_to_1e_15(robot, substeps):
         ours = np.array(model_step(x, tau, 0.05, robot.p_default)).ravel()
         theirs = np.array(step(x, tau, 0.05, robot.p_default)[0]).ravel()
         np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-15)
+
+
+def test_compiled_step__and_its_jacobian_equal_the_interpreted_step(robot):
+    fast = compiled_step(robot, substeps=2)
+    step = make_step(robot.f, robot.nx, robot.nu, "rk4", 2, theta_differentiable=False)
+    ad = step.expand().jacobian()
+    rng = np.random.default_rng(2)
+    x, tau = _random_state(robot, rng), rng.normal(scale=0.2, size=4)
+    args = [x, tau, 0.05, robot.p_default]
+    for a, b in zip(fast(*args), step(*args), strict=True):
+        np.testing.assert_allclose(np.array(a), np.array(b), rtol=0, atol=1e-14)
+    outs = [np.zeros(robot.nx), np.zeros((robot.nx, 1))]
+    for a, b in zip(fast.jacobian()(*args, *outs), ad(*args, *outs), strict=True):
+        np.testing.assert_allclose(np.array(a), np.array(b), rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("substeps", [0, 1.5, True])
+def test_compiled_step__refuses_a_bad_substep_count(robot, substeps):
+    with pytest.raises(ValueError, match=f"substeps={substeps!r} must be an integer >= 1"):
+        compiled_step(robot, substeps)
 
 
 # -- constraints at the right node ---------------------------------------------------------------
