@@ -404,7 +404,7 @@ class ExtendedKalmanFilter:
         # mapaccum returns every sample's state and covariance side by side: keep the last.
         self.x = x.reshape(m.nx, n)[:, -1].copy()
         self.P = P.reshape(m.ndx, m.ndx * n)[:, -m.ndx:].copy()
-        self.nis = float(np.ravel(nis)[-1])
+        self.nis = float(np.asarray(nis).ravel()[-1])
         return self.x
 
     def step(self, u, dt: float, y: Mapping[str, np.ndarray]) -> np.ndarray:

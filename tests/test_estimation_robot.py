@@ -20,6 +20,11 @@ from sphererobot import RobotParams, SphereRobot
 from sphererobot.plant import Plant
 from sphererobot.sensors import Sensors, SensorSpec
 
+def _vec(dm) -> np.ndarray:
+    """A CasADi result as a flat numpy vector."""
+    return np.asarray(dm, dtype=float).ravel()
+
+
 
 @pytest.fixture(scope="module")
 def robot():
@@ -33,16 +38,16 @@ def test_error_state__plus_keeps_a_unit_quaternion_and_minus_inverts_it(robot):
     x = np.concatenate([q / np.linalg.norm(q), rng.normal(size=16)])
     for scale in (1e-6, 1e-3, 0.1):
         dx = scale * rng.normal(size=19)
-        xp = np.ravel(plus(x, dx))
+        xp = _vec(plus(x, dx))
         assert abs(np.linalg.norm(xp[0:4]) - 1) < 1e-14
-        back = np.ravel(minus(xp, x))
+        back = _vec(minus(xp, x))
         # Exact off the attitude; the attitude to second order in the rotation.
         np.testing.assert_allclose(back[3:], dx[3:], atol=1e-14)
         assert np.abs(back[:3] - dx[:3]).max() <= np.linalg.norm(dx[:3])**3 + 1e-15
     # The quaternion's sign does not matter: q and -q are one rotation.
     flipped = x.copy()
     flipped[0:4] *= -1
-    np.testing.assert_allclose(np.ravel(minus(flipped, x))[:3], 0, atol=1e-14)
+    np.testing.assert_allclose(_vec(minus(flipped, x))[:3], 0, atol=1e-14)
 
 
 def _open_loop(robot, spec, seconds, seed=0):
@@ -57,11 +62,11 @@ def _open_loop(robot, spec, seconds, seed=0):
         # The masses follow slow sines by a PD loop about the holding torques.
         ref = 0.455 + 0.2 * np.sin([2 * t, 1.5 * t + 1, 1.1 * t + 2, t + 3])
         d, dd = x[robot.rail_indices], x[robot.rail_rate_indices]
-        u = np.ravel(robot.holding_torque(x)) + 20 * (ref - d) - 5 * dd
+        u = _vec(robot.holding_torque(x)) + 20 * (ref - d) - 5 * dd
         x = plant.step(x, u, h)
         xs.append(x)
         us.append(u)
-        ys.append(sens.sample(t + h, x, np.ravel(robot.f(x, u))))
+        ys.append(sens.sample(t + h, x, _vec(robot.f(x, u))))
     assert plant.impacts == 0  # an end stop is outside the estimator's model
     return np.array(xs), np.array(us), ys, sens
 
@@ -89,7 +94,7 @@ def test_ekf_on_the_robot__error_is_consistent_with_its_covariance(robot):
     values = []
     for k in range(len(xs)):
         truth = np.concatenate([xs[k], sens.bias])  # the bias at the end: it barely walks
-        values.append(nees(np.ravel(minus(truth, xe[k]))[:16], covs[k][:16, :16]))
+        values.append(nees(_vec(minus(truth, xe[k]))[:16], covs[k][:16, :16]))
     bound = chi2.ppf(0.999, 16 * len(values)) / len(values)
     assert 0.5 < np.mean(values) < bound
     assert np.degrees(2 * np.arccos(np.minimum(1, np.abs(np.sum(xs[:, :4] * xe[:, :4], 1))))

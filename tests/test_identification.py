@@ -8,6 +8,11 @@ import pytest
 
 from ocp.identification import FitMeasurement, fit_parameters
 
+def _vec(dm) -> np.ndarray:
+    """A CasADi result as a flat numpy vector."""
+    return np.asarray(dm, dtype=float).ravel()
+
+
 
 class Oscillator:
     """``q'' = -k q - c q' + u`` with ``p = (k, c)``."""
@@ -30,7 +35,7 @@ def _oscillator_log(p_true, K=400, dt=0.02, std=0.01, seed=0):
     us = (np.sin(3.0 * tk) + 0.5 * np.sign(np.sin(tk)))[:, None]
     xs = [np.zeros(2)]
     for k in range(K):
-        xs.append(np.ravel(step(xs[-1], us[k], p_true)))
+        xs.append(_vec(step(xs[-1], us[k], p_true)))
     xs = np.array(xs)
     y = xs[1:, :1] + rng.normal(0, std, (K, 1))
     return model, np.arange(K + 1) * dt, us, xs, y

@@ -10,6 +10,11 @@ import pytest
 from sphererobot import RobotParams, SphereRobot
 from sphererobot.sensors import SensorModel, Sensors, SensorSpec
 
+def _vec(dm) -> np.ndarray:
+    """A CasADi result as a flat numpy vector."""
+    return np.asarray(dm, dtype=float).ravel()
+
+
 
 @pytest.fixture(scope="module")
 def robot():
@@ -27,7 +32,7 @@ def test_accelerometer__reads_gravity_at_rest(robot):
     model = SensorModel(robot, spec)
     x = robot.state_from_rotation(np.eye(3), d=[0.4] * 4)
     xdot = np.zeros(robot.nx)  # held still: no rate, no angular acceleration
-    np.testing.assert_allclose(np.ravel(model.accel(x, xdot)), [0, 0, 9.81], atol=1e-12)
+    np.testing.assert_allclose(_vec(model.accel(x, xdot)), [0, 0, 9.81], atol=1e-12)
 
 
 def test_accelerometer__is_the_second_derivative_of_its_mounting_point(robot):
@@ -39,7 +44,7 @@ def test_accelerometer__is_the_second_derivative_of_its_mounting_point(robot):
     h = 1e-3
     xs = [_state(robot)]
     for _ in range(2):
-        xs.append(np.ravel(robot.F(x0=xs[-1], tau=tau, dt=h)["xf"]))
+        xs.append(_vec(robot.F(x0=xs[-1], tau=tau, dt=h)["xf"]))
 
     def point(x):
         rot = np.asarray(robot.rotation(x))
@@ -49,7 +54,7 @@ def test_accelerometer__is_the_second_derivative_of_its_mounting_point(robot):
     x1 = xs[1]
     rot = np.asarray(robot.rotation(x1))
     expected = rot.T @ (acc + [0, 0, 9.81])
-    got = np.ravel(model.accel(x1, robot.f(x1, tau)))
+    got = _vec(model.accel(x1, robot.f(x1, tau)))
     np.testing.assert_allclose(got, expected, atol=2e-4)
 
 

@@ -49,6 +49,11 @@ __all__ = ["ExcitationPlan", "LOG_GROUPS", "RunLog", "identify", "parameter_dire
 
 log = logging.getLogger(__name__)
 
+def _vec(dm) -> np.ndarray:
+    """A CasADi result as a flat numpy vector."""
+    return np.asarray(dm, dtype=float).ravel()
+
+
 LOG_GROUPS = {"gyro": ("gyro_x", "gyro_y", "gyro_z"),
               "accel": ("accel_x", "accel_y", "accel_z"),
               "encoders": ("enc_d1", "enc_d2", "enc_d3", "enc_d4"),
@@ -232,7 +237,7 @@ def record_excitation(robot: SphereRobot, plan: ExcitationPlan | None = None, *,
     reading = sim.sample(0.0, x, np.zeros(robot.nx))
     for k in range(n + 1):
         t = k * h
-        tau = np.ravel(robot.holding_torque(x)) + scale * (
+        tau = _vec(robot.holding_torque(x)) + scale * (
             plan.kp * (plan.rail_reference(p, t) - x[ri]) - plan.kd * x[rr])
         tau = np.clip(tau, -p.torque_limit, p.torque_limit)
         ts.append(t)
@@ -245,7 +250,7 @@ def record_excitation(robot: SphereRobot, plan: ExcitationPlan | None = None, *,
         if k == n:
             break
         x = plant.step(x, tau, h)
-        reading = sim.sample(t + h, x, np.ravel(plant_robot.f(x, tau)))
+        reading = sim.sample(t + h, x, _vec(plant_robot.f(x, tau)))
     if plant.impacts:
         log.warning("the excitation hit the end stops %d times; the fit's model has none",
                     plant.impacts)
