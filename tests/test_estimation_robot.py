@@ -20,6 +20,7 @@ from sphererobot import RobotParams, SphereRobot
 from sphererobot.plant import Plant
 from sphererobot.sensors import Sensors, SensorSpec
 
+
 def _vec(dm) -> np.ndarray:
     """A CasADi result as a flat numpy vector."""
     return np.asarray(dm, dtype=float).ravel()

@@ -8,6 +8,7 @@ import pytest
 
 from ocp.identification import FitMeasurement, fit_parameters
 
+
 def _vec(dm) -> np.ndarray:
     """A CasADi result as a flat numpy vector."""
     return np.asarray(dm, dtype=float).ravel()

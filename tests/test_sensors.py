@@ -10,6 +10,7 @@ import pytest
 from sphererobot import RobotParams, SphereRobot
 from sphererobot.sensors import SensorModel, Sensors, SensorSpec
 
+
 def _vec(dm) -> np.ndarray:
     """A CasADi result as a flat numpy vector."""
     return np.asarray(dm, dtype=float).ravel()

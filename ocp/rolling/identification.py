@@ -49,6 +49,7 @@ __all__ = ["ExcitationPlan", "LOG_GROUPS", "RunLog", "identify", "parameter_dire
 
 log = logging.getLogger(__name__)
 
+
 def _vec(dm) -> np.ndarray:
     """A CasADi result as a flat numpy vector."""
     return np.asarray(dm, dtype=float).ravel()
