@@ -87,6 +87,10 @@ class OcpResult:
                 "status": str(self.status), "iterations": int(self.iterations),
                 "solve_time_s": float(self.solve_time_s)}
 
+    def to_json(self) -> dict:
+        """Every field as JSON values (arrays as nested lists); :meth:`load` reads it back."""
+        return self._meta() | {k: getattr(self, k).tolist() for k in _ARRAYS}
+
     def save(self, path: str | Path) -> list[Path]:
         """Write ``.npz`` (arrays + metadata), ``.json`` (all, as lists), or both.
 
@@ -112,8 +116,7 @@ class OcpResult:
                     np.savez(tmp, meta=np.array(json.dumps(self._meta())),
                              **{k: getattr(self, k) for k in _ARRAYS})
             else:
-                data = self._meta() | {k: getattr(self, k).tolist() for k in _ARRAYS}
-                write_text(target, json.dumps(data, indent=1))
+                write_text(target, json.dumps(self.to_json(), indent=1))
         return targets
 
     @classmethod
