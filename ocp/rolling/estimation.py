@@ -324,7 +324,7 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
                     sensors: SensorSpec | None = None, tuning: EstimatorTuning | None = None,
                     robot_estimator: RobotEstimator | None = None,
                     plant_params: RobotParams | None = None,
-                    predictor_params: RobotParams | None = None,
+                    predictor_params: RobotParams | None = None, plant=None,
                     x0: np.ndarray | None = None,
                     push: tuple[float, float, float] | None = None,
                     push_duration: float = 0.1, plant_tol: float = 1e-10, seed: int = 0,
@@ -353,6 +353,10 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
         The plant's parameters (default the predictor's).
     predictor_params : RobotParams, optional
         The controller's and the estimator's model parameters (default the robot's).
+    plant : object, optional
+        Instead of a :class:`~sphererobot.plant.Plant` of ``plant_params``: anything with
+        ``step(x, tau, dt, force) -> x``, ``impacts`` and ``reset()`` (a MuJoCo plant). The
+        accelerometer's ``w_dot`` then still comes from the model with ``plant_params``.
     x0 : the start (default at rest at the origin); the estimate starts there too.
     push : (t, F_x, F_y), optional
         A horizontal push on the centre [s, N, N] lasting ``push_duration`` seconds (the
@@ -381,7 +385,10 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
     h = spec.dt / n_sub
     plant_params = plant_params or predictor_params
     plant_robot = SphereRobot(plant_params, "quaternion", floor=robot.floor)
-    plant = Plant(plant_robot, tol=plant_tol)
+    if plant is None:
+        plant = Plant(plant_robot, tol=plant_tol)
+    else:
+        plant.reset()
     pushed = plant_robot.pushed()
     sim = Sensors(plant_robot, sensors, seed=seed)
     rails = tracker.rails(predictor_params)
@@ -455,7 +462,7 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
         impacts=plant.impacts, stop_reason=loop.stop_reason,
         settings={"rate_hz": 1.0 / spec.dt, "horizon": spec.intervals,
                   "substeps": spec.substeps, "duration_s": duration,
-                  "rail_range": list(rails), "torque_limit": tl, "plant": "Plant",
+                  "rail_range": list(rails), "torque_limit": tl, "plant": type(plant).__name__,
                   "noise_m": 0.0, "push": push, "push_duration": push_duration,
                   "estimator": estimator,
                   "sensor_rate_hz": sensors.rate_hz,
