@@ -574,9 +574,9 @@ def add_export(sub) -> None:
                    default=2, help=f"RK4 sub-steps of F (default 2, limit "
                                    f"{LIMITS['export_substeps']})")
     p.add_argument("--functions", type=_function_list, default=None, metavar="f,F,jac_f,jac_F",
-                   help="which Functions to write, comma-separated (default all four); the "
-                        "Jacobians are most of the C: f alone compiles in about a second, "
-                        "all four take minutes with gcc -O2")
+                   help="which Functions to write, comma-separated (default all four); "
+                        "jac_F is most of the C: f, F and jac_f compile with gcc -O2 in about "
+                        "a second each, jac_F in minutes")
     p.set_defaults(run=run_export)
 
 

@@ -142,7 +142,8 @@ def _readme(robot: SphereRobot, functions: dict[str, ca.Function], preset: str) 
         "  sphererobot_f(arg, res, iw, w, mem);",
         "  sphererobot_f_release(mem);",
         "",
-        f"Build: gcc -O2 -c {C_FILE}   (link with -lm)",
+        f"Build: gcc -O2 -c {C_FILE}   (link with -lm; with jac_F, minutes: its C is most of",
+        "the file; -O1 or export --functions f,F,jac_f to leave it out)",
         "",
     ]
     return "\n".join(lines)
@@ -158,8 +159,10 @@ def export(out_dir: str | Path, *, preset: str = "paper", orientation: Orientati
     preset : ``"paper"`` or ``"prototype"`` (:meth:`RobotParams.preset`).
     orientation : ``"quaternion"`` (state (17)) or ``"euler"`` (state (16)).
     substeps : RK4 sub-steps of the discrete step ``F``.
-    functions : which of :data:`EXPORTABLE` to write (the Jacobians make most of the code:
-        about 3.7 MB of C for all four, against tens of kB for ``f`` alone).
+    functions : which of :data:`EXPORTABLE` to write. ``jac_F`` makes most of the code: on
+        the quaternion form with 2 sub-steps, ``f`` is 19 kB of C and compiles with
+        ``gcc -O2`` in 0.2 s, ``F`` 135 kB in 1.3 s, ``jac_f`` 121 kB in 1.4 s, ``jac_F``
+        3.9 MB in about 270 s (measured on a shared 2-core machine).
 
     Returns
     -------
