@@ -27,6 +27,8 @@ from sphererobot.cli import (
     positive_int,
 )
 
+from .cli_terrain import add_terrain, terrain_from_args
+
 __all__ = ["add_demo", "add_mpc", "run_demo", "run_mpc"]
 
 log = logging.getLogger(__name__)
@@ -100,6 +102,7 @@ def add_mpc(sub) -> None:
     p.add_argument("--friction", type=number("--friction", above=0.0, at_most=10.0),
                    metavar="MU", help="floor friction of the mujoco plant (default: the "
                                       "preset's friction_coefficient); it may slip")
+    add_terrain(p)
     add_common(p)
     p.set_defaults(run=run_mpc)
 
@@ -147,14 +150,18 @@ def run_mpc(args) -> int:
     from sphererobot import RobotParams
 
     from .rolling.runs import build_path_tracker, save_tracking, track_path
+    from .rolling.terrain import check_clear
 
     guard = args.guard
     with inputs():
         _check_run(args)
         params = RobotParams.preset(args.preset)
         reference = _reference(args)
+        floor, obstacles, margin = terrain_from_args(args)
+        check_clear(obstacles, (0.0, 0.0), params.radius, margin, "start")
         tracker, build_s = build_path_tracker(params, rate=args.rate, horizon=args.horizon,
-                                              scheme=args.scheme)
+                                              scheme=args.scheme, floor=floor,
+                                              obstacles=obstacles, obstacle_margin=margin)
     mute("ocp.mpc", "ocp.closed_loop")  # failed steps and the stop are in the summary lines
     print(f"built the tracker in {build_s:.2g} s; running {round(args.duration * args.rate)} "
           "steps (Ctrl-C stops and writes the run so far)", flush=True)

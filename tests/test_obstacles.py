@@ -131,3 +131,55 @@ def test_plan__start_or_target_inside_an_obstacle_is_refused(paper_planner, what
         x0 = robot.state_from_rotation(np.eye(3), position=(1.0, 0.0))
         with pytest.raises(ValueError, match=r"start \(1, 0\) m is inside obstacle 1"):
             planner.solve(x0)
+
+
+def test_tracker__keeps_clear_of_an_obstacle_the_reference_runs_into():
+    from ocp.rolling.references import line
+    from ocp.rolling.tracking import TrackingSpec, build_tracker, track
+
+    robot = SphereRobot(RobotParams.paper(), "quaternion")
+    obs = (Obstacle(x=1.5, y=1.1, radius=0.2),)
+    reference = line(3.0, speed=0.4)
+    t = np.linspace(0.0, 9.0, 181)
+    R = robot.params.radius
+    # The reference passes 0.1 m inside the keep-out of the centre.
+    assert clearance(obs, reference.position(t), R).min() < -0.09
+    tracker = build_tracker(robot, TrackingSpec(obstacles=obs))
+    result = track(tracker, reference, duration=9.0, progress=False)
+    assert not np.any(~result.success)
+    # Soft, with a heavy weight: the robot stays clear to about a millimetre, and tracks
+    # the rest of the line (it ends near the reference's end).
+    assert clearance(obs, result.position, R).min() > -3e-3
+    assert np.linalg.norm(result.position[-1] - reference.position(9.0)) < 0.05
+
+
+@pytest.mark.parametrize(("argv", "match"), [
+    (["plan", "--to", "3,0", "--obstacle", "0.5,0,0.1"], "start (0, 0) m is inside obstacle 1"),
+    (["plan", "--to", "3,0", "--obstacle", "3.5,0,0.1"], "target (3, 0) m is inside obstacle"),
+    (["plan", "--to", "3,0", "--obstacle", "2,2,-1"], "radius=-1.0 must be > 0"),
+    (["plan", "--to", "3,0", "--slope", "70"], "slope_deg=70.0 must be in [0, 60]"),
+    (["plan", "--to", "3,0", "--slope", "1,2,3"], "DEG or DEG,HEADING"),
+    (["mpc", "--obstacle", "0,0,0.5"], "start (0, 0) m is inside obstacle 1"),
+])
+def test_cli__bad_terrain_is_one_line_and_exit_2(tmp_path, capsys, argv, match):
+    from ocp.cli import commands
+    from sphererobot.cli import run
+
+    assert run([*argv, "--out", str(tmp_path / "o")], extra=commands()) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and match in lines[0], lines
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli__plan_on_a_slope_too_steep_exits_1_with_the_bound_and_writes_its_files(tmp_path,
+                                                                                      capsys):
+    from ocp.cli import commands
+    from sphererobot.cli import run
+
+    out = tmp_path / "o"
+    assert run(["plan", "--to", "1,0", "--slope", "10,45", "--out", str(out)],
+               extra=commands()) == 1
+    err = capsys.readouterr().err
+    assert "steeper than this design can hold" in err and "8.28 deg" in err
+    data = json.loads((out / "plan.json").read_text())
+    assert data["outcome"] == "infeasible" and data["floor"]["heading_deg"] == 45.0

@@ -106,3 +106,50 @@ def test_rolling_sphere__accelerates_at_g_sin_alpha_over_one_plus_I_over_MR2(ine
         assert a == pytest.approx(5 / 7 * p.gravity * math.sin(math.radians(10.0)))
     expected = 0.5 * a * t[:, None] ** 2 * floor.downhill()
     np.testing.assert_allclose(run.position, expected, atol=1e-9, err_msg=name)
+
+
+# --- planning on a slope ------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def planners():
+    from ocp.rolling.planning import RollTask, build_planner
+
+    robot = SphereRobot(RobotParams.paper(), "quaternion")
+    return robot, {tgt: build_planner(robot, RollTask(target=tgt, horizon=4.0))
+                   for tgt in ((0.0, 0.0), (-1.0, 0.0), (1.0, 0.0))}
+
+
+def test_plan_on_a_slope__holds_position_and_stays_there(planners):
+    robot, built = planners
+    floor = Floor(slope_deg=5.0)
+    plan = built[(0.0, 0.0)].solve(floor=floor)
+    assert plan.success, plan.message
+    # The plan's end, held by the motors on the same floor, does not move: it is balanced.
+    held = simulate(SphereRobot(robot.params, "quaternion", floor=floor), plan.result.x[-1],
+                    "hold", np.linspace(0.0, 1.0, 11))
+    assert np.abs(held.position - held.position[0]).max() < 1e-5
+
+
+@pytest.mark.parametrize(("target", "way"), [((-1.0, 0.0), "uphill"), ((1.0, 0.0), "downhill")])
+def test_plan_on_a_slope__rolls_rest_to_rest_and_replays_on_the_slope(planners, target, way):
+    from ocp.rolling.planning import replay
+
+    _, built = planners
+    plan = built[target].solve(floor=Floor(slope_deg=5.0))
+    assert plan.success, plan.message
+    assert replay(plan)["miss_to_target_m"] < 2e-3, way
+    # The slope costs effort: uphill the masses must also hold the robot against gravity.
+    flat = built[target].solve()
+    assert plan.result.cost > flat.result.cost
+
+
+def test_plan_on_a_slope__beyond_the_holding_bound_is_infeasible_with_the_reason(planners):
+    from ocp.rolling.planning import holding_slope
+
+    robot, built = planners
+    p = robot.params
+    bound = holding_slope(p, (p.rail_min + 1e-3, p.rail_max - 1e-3))
+    plan = built[(1.0, 0.0)].solve(floor=Floor(slope_deg=bound + 1.5))
+    assert plan.outcome == "infeasible"
+    assert "steeper than this design can hold" in plan.message
+    assert f"{bound:.3g} deg" in plan.message

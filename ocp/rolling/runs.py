@@ -112,15 +112,18 @@ def save_plan(plan: Plan, out: str | Path, *, robot: SphereRobot | None = None,
 
 
 def build_path_tracker(params: RobotParams, *, rate: float = 20.0, horizon: int = 20,
-                       scheme: str = "rti") -> tuple[Tracker, float]:
-    """The tracking controller for ``params`` at ``rate`` [Hz] with ``horizon`` intervals.
+                       scheme: str = "rti", floor=None,
+                       obstacles=(), obstacle_margin: float = 0.0) -> tuple[Tracker, float]:
+    """The tracking controller for ``params`` at ``rate`` [Hz] with ``horizon`` intervals, on
+    ``floor`` (default level) with soft keep-out ``obstacles``.
 
     Returns the tracker and its build time [s].
     """
-    robot = SphereRobot(params, "quaternion")
+    robot = SphereRobot(params, "quaternion", floor=floor)
     start = time.perf_counter()
     tracker = build_tracker(robot, TrackingSpec(intervals=horizon, dt=1.0 / rate,
-                                                scheme=scheme))
+                                                scheme=scheme, obstacles=obstacles,
+                                                obstacle_margin=obstacle_margin))
     return tracker, time.perf_counter() - start
 
 

@@ -36,6 +36,7 @@ from ..problem import Problem
 from ..transcription import MultipleShooting, transcribe
 from .planning import rest_state
 from .references import PathReference
+from .terrain import Obstacle, as_obstacles
 
 __all__ = ["Tracker", "TrackingResult", "TrackingSpec", "build_tracker",
            "mismatched", "track", "tracking_metrics", "tracking_residuals"]
@@ -67,6 +68,15 @@ class TrackingSpec:
         Regularisers on the torques and the velocities.
     slack_weight : float
         Weight ``w`` of the squared violation of the soft rail range [1/m^2].
+    obstacles : sequence of Obstacle
+        Keep-out discs: soft, ``w_o max(0, r + R + margin - |p - c|)^2`` in the cost (the
+        closed-form slack of the rail range), so a disturbed state never makes a step
+        infeasible; at the nodes.
+    obstacle_margin : float
+        Extra clearance of the shell [m].
+    obstacle_weight : float
+        ``w_o`` [1/m^2]: heavy, so that entering an obstacle costs far more than any
+        tracking error.
     """
 
     intervals: int = 20
@@ -80,8 +90,12 @@ class TrackingSpec:
     torque_weight: float = 0.05
     velocity_weight: float = 1.0
     slack_weight: float = 300.0
+    obstacles: tuple[Obstacle, ...] = ()
+    obstacle_margin: float = 0.0
+    obstacle_weight: float = 1e5
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "obstacles", as_obstacles(self.obstacles))
         for name in ("intervals", "substeps"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
@@ -90,7 +104,8 @@ class TrackingSpec:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name}={v!r} must be a finite number > 0")
-        for name in ("torque_weight", "velocity_weight", "slack_weight"):
+        for name in ("torque_weight", "velocity_weight", "slack_weight", "obstacle_margin",
+                     "obstacle_weight"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}={v!r} must be a finite number >= 0")
@@ -198,6 +213,18 @@ def tracking_residuals(robot: SphereRobot, spec: TrackingSpec):
     return stage, terminal
 
 
+def obstacle_penalty(robot: SphereRobot, spec: TrackingSpec, x, theta):
+    """``sqrt(w_o) max(0, r + R + margin - |p - c|)`` per obstacle: the soft keep-out."""
+    radius = ModelParams.from_vector(theta).radius
+    ix, iy = robot.index("x"), robot.index("y")
+    rows = []
+    for o in spec.obstacles:
+        # A small floor under the root keeps its derivative finite at the disc's centre.
+        dist = ca.sqrt((x[ix] - o.x) ** 2 + (x[iy] - o.y) ** 2 + 1e-12)
+        rows.append(ca.fmax(o.radius + radius + spec.obstacle_margin - dist, 0))
+    return math.sqrt(spec.obstacle_weight) * ca.vertcat(*rows)
+
+
 def build_tracker(robot: SphereRobot, spec: TrackingSpec | None = None) -> Tracker:
     """Build the MPC problem, its transcription and its solver once."""
     spec = spec or TrackingSpec()
@@ -223,12 +250,21 @@ def build_tracker(robot: SphereRobot, spec: TrackingSpec | None = None) -> Track
             span = mp.rail_max - mp.rail_min
             lo_, hi_ = mp.rail_min + 0.01 * span, mp.rail_max - 0.01 * span
         d = ca.vertcat(*[x[i] for i in rails])
-        return ca.vertcat(stage(x, u, r, theta),
-                          sw * (ca.fmax(d - hi_, 0) + ca.fmax(lo_ - d, 0)))
+        parts = [stage(x, u, r, theta), sw * (ca.fmax(d - hi_, 0) + ca.fmax(lo_ - d, 0))]
+        if spec.obstacles:
+            parts.append(obstacle_penalty(robot, spec, x, theta))
+        return ca.vertcat(*parts)
+
+    def terminal_residual(x, r, theta):
+        parts = [terminal(x, r, theta)]
+        if spec.obstacles:
+            parts.append(obstacle_penalty(robot, spec, x, theta))
+        return ca.vertcat(*parts)
 
     problem = Problem(
         model=robot, horizon=spec.intervals * spec.dt, intervals=spec.intervals,
-        lbu=[-tl] * 4, ubu=[tl] * 4, stage_residual=residual, terminal_residual=terminal,
+        lbu=[-tl] * 4, ubu=[tl] * 4, stage_residual=residual,
+        terminal_residual=terminal_residual,
         n_ref=4)
     tr = transcribe(problem, MultipleShooting(substeps=spec.substeps, compiled=True,
                                               bound_substeps=False))
@@ -415,4 +451,7 @@ def track(tracker: Tracker, reference: PathReference, *, duration: float,
                   "push_duration": push_duration,
                   "duration_s": duration, "rail_range": list(rails),
                   "torque_limit": tl, "plant": type(plant).__name__,
+                  "floor": robot.floor.to_dict(),
+                  "obstacles": [o.to_dict() for o in spec.obstacles],
+                  "obstacle_margin": spec.obstacle_margin,
                   **({"plant_figures": plant.figures()} if hasattr(plant, "figures") else {})})

@@ -57,6 +57,15 @@ def _path(ax, r: TrackingResult) -> None:
     ax.plot(r.position[:, 0], r.position[:, 1], lw=1.5, label="robot")
     ax.plot(*r.position[0], "go", ms=6, label="start")
     ax.plot(*r.position[-1], "rs", ms=5, label="end")
+    if r.settings.get("obstacles") or r.settings.get("floor", {}).get("slope_deg"):
+        from sphererobot.floor import Floor
+
+        from .plots import draw_terrain
+        from .terrain import as_obstacles
+
+        draw_terrain(ax, as_obstacles(r.settings.get("obstacles", [])),
+                     Floor(**r.settings.get("floor", {})), r.params.get("radius"),
+                     r.settings.get("obstacle_margin", 0.0))
     push = r.settings.get("push")
     if push:
         k = int(np.clip(np.searchsorted(r.t, push[0]), 0, len(r.t) - 1))
