@@ -34,7 +34,7 @@ import numpy as np
 
 from ocp.rolling import RollTask, build_planner, replay
 from ocp.rolling.sweeps import McCase, McScenario, ParamError, design_sweep, mc_cases
-from ocp.sweep import BLAS_ENV, clear_worker_cache, run_sweep
+from ocp.sweep import clear_worker_cache, local_cluster, run_sweep
 from sphererobot import RobotParams, SphereRobot
 
 MASSES = (0.2, 0.25, 0.3)
@@ -93,7 +93,7 @@ def design_figures() -> dict:
 
 def mc_figures(n: int, workers: int) -> dict:
     """Serial and distributed throughput of the Monte Carlo sweep."""
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     fn = McCase(scenario=SCENARIO)
     cases = mc_cases(SCENARIO, n, seed=0, param_errors=ERRORS)
@@ -108,9 +108,7 @@ def mc_figures(n: int, workers: int) -> dict:
         print(f"  {n} runs serially: {serial_s:.1f} s (tracker built in {build_s:.1f} s)",
               flush=True)
         t0 = time.perf_counter()
-        with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                          env=dict(BLAS_ENV), dashboard_address=None,
-                          silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+        with local_cluster(workers) as cluster, Client(cluster) as client:
             start_s = time.perf_counter() - t0
             t0 = time.perf_counter()
             client.run(fn.prepare)  # every worker builds its tracker once

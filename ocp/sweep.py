@@ -40,13 +40,14 @@ from .sweep_run import (
     CaseTimeout,
     SweepProgress,
     execute,
+    local_cluster,
     run_distributed,
 )
 from .sweep_store import Journal, trajectory_dataset, write_atomic
 
 __all__ = ["BLAS_ENV", "RUNNER_COLUMNS", "STATUSES", "CaseTimeout", "SweepMismatch",
            "SweepProgress", "SweepResult", "case_rng", "case_seed", "clear_worker_cache",
-           "load_sweep", "recipe", "run_sweep", "worker_cache"]
+           "load_sweep", "local_cluster", "recipe", "run_sweep", "worker_cache"]
 
 log = logging.getLogger(__name__)
 

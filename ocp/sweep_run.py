@@ -18,7 +18,7 @@ from collections.abc import Callable
 import numpy as np
 
 __all__ = ["BLAS_ENV", "RUNNER_COLUMNS", "SCALARS", "STATUSES", "CaseTimeout", "SweepProgress",
-           "execute", "run_distributed"]
+           "execute", "local_cluster", "run_distributed"]
 
 log = logging.getLogger(__name__)
 
@@ -168,16 +168,29 @@ def _duration(s: float) -> str:
     return f"{s:.0f} s" if s < 120 else f"{s / 60:.1f} min"
 
 
+def local_cluster(workers: int):
+    """The embedded cluster: ``workers`` processes of one thread, one BLAS thread each.
+
+    The workers' statistical profiler is off: it samples every thread's stack every 10 ms,
+    which cost about 6 % of a closed-loop case's CPU time (0.69 against 0.65 s a case).
+    """
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            env=dict(BLAS_ENV), dashboard_address=None,
+                            silence_logs=logging.ERROR)
+
+
 def run_distributed(fn, todo: list[dict], finished, *, scheduler, workers: int,
                      time_limit_s: float | None) -> int:
     """Run ``todo`` on a Dask cluster; returns the worker threads used."""
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     cluster = None
     if scheduler is None:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               env=dict(BLAS_ENV), dashboard_address=None,
-                               silence_logs=logging.ERROR)
+        cluster = local_cluster(workers)
         client = Client(cluster)
     elif isinstance(scheduler, str):
         client = Client(scheduler)
