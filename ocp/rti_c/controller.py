@@ -80,6 +80,23 @@ class CondensedRtiController:
         A least-squares problem with only control bounds (see
         :func:`ocp.rti_c.model.supported`), RK4, fixed horizon.
     options : CondensedRtiOptions, optional
+
+    Attributes
+    ----------
+    model : ModelFunctions
+        The generated Functions and sizes.
+    sources : CSources
+        The C compiled into :attr:`library` (the cached shared library).
+    last_info : numpy.ndarray (8)
+        Of the last step: status, QP active-set iterations, QP KKT residual, active bounds,
+        max |dw|, and the seconds spent linearising, condensing and in the QP.
+
+    Raises
+    ------
+    ValueError
+        If the problem is not one the condensed iteration solves (:func:`supported`).
+    RuntimeError
+        If there is no C compiler or compiling fails (with the compiler's message).
     """
 
     def __init__(self, transcription: Transcription,
