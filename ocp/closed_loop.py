@@ -10,6 +10,7 @@ is not finite.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import re
@@ -17,10 +18,12 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from . import interrupt
+from .io import atomic_path
 from .mpc import MpcStep
 
 __all__ = ["LoopLog", "Progress", "run_loop"]
@@ -79,21 +82,59 @@ class Progress:
             self.stream.flush()
 
 
-@dataclass
+_LOG_ARRAYS = ("t", "x", "u", "measured", "step_time", "iterations", "success", "fallback")
+
+
+@dataclass(frozen=True, kw_only=True)
 class LoopLog:
-    """What a closed loop recorded, time-major (rows are control periods)."""
+    """What a closed loop recorded, time-major (rows are control periods).
+
+    Attributes
+    ----------
+    t : (K + 1,) period starts [s].
+    x : (K + 1, nx) true plant states at the period starts.
+    u : (K, nu) applied controls.
+    measured : (K, nx) what the controller was given.
+    step_time : (K,) controller time per period [s].
+    iterations, success, fallback : (K,) the controller's iterations, its success, and
+        whether it applied its fallback.
+    status : (K,) the controller's status per period.
+    stopped_early : the run ended before the steps asked for; ``stop_reason`` says why.
+    """
 
     t: np.ndarray
-    x: np.ndarray  # true plant states at the period starts, (K + 1, nx)
-    u: np.ndarray  # applied controls, (K, nu)
-    measured: np.ndarray  # (K, nx)
-    step_time: np.ndarray  # controller time per period [s], (K,)
+    x: np.ndarray
+    u: np.ndarray
+    measured: np.ndarray
+    step_time: np.ndarray
     iterations: np.ndarray
     success: np.ndarray
     fallback: np.ndarray
     status: list
     stopped_early: bool
-    stop_reason: str | None = None  # why the run ended before ``steps``, or None
+    stop_reason: str | None = None
+
+    def save(self, path: str | Path) -> Path:
+        """Write every field to ``.npz`` (atomically); :meth:`load` reads it back."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            raise ValueError(f"cannot save to {path.name!r}: suffix must be .npz")
+        meta = {"status": [str(s) for s in self.status], "stopped_early": self.stopped_early,
+                "stop_reason": self.stop_reason}
+        with atomic_path(path) as tmp:
+            np.savez(tmp, meta=np.array(json.dumps(meta)),
+                     **{k: getattr(self, k) for k in _LOG_ARRAYS})
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> LoopLog:
+        """Read a log written by :meth:`save`."""
+        with np.load(Path(path), allow_pickle=False) as z:
+            missing = [k for k in ("meta", *_LOG_ARRAYS) if k not in z.files]
+            if missing:
+                raise ValueError(f"{path}: not a closed-loop log; lacks {', '.join(missing)}")
+            meta = json.loads(str(z["meta"]))
+            return cls(**{k: z[k] for k in _LOG_ARRAYS}, **meta)
 
 
 def run_loop(*, x0: np.ndarray, steps: int, dt: float,

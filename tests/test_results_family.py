@@ -169,3 +169,27 @@ def test_load_trajectory__refuses_an_unknown_kind(simulation, tmp_path):
     (tmp_path / "r.json").write_text(json.dumps(data))
     with pytest.raises(ValueError, match="unknown result kind 'sweep'; allowed: simulation"):
         load_trajectory(tmp_path / "r.json")
+
+
+# -- the generic closed loop's log -------------------------------------------------------------
+def test_loop_log__loads_back_exactly(tmp_path):
+    from ocp.closed_loop import LoopLog, run_loop
+    from ocp.mpc import MpcStep
+
+    def control(k, t, y):
+        return MpcStep(u=np.array([-y[0] - 2 * y[1]]), success=k != 2, status=f"step {k}",
+                       iterations=k, solve_time_s=1e-3 * k, fallback=k == 2)
+
+    def plant(x, u, t, dt):
+        return x + dt * np.array([x[1], u[0]])
+
+    loop = run_loop(x0=np.array([1.0, 0.0]), steps=5, dt=0.1, control=control, plant=plant,
+                    measure=lambda x: x)
+    loaded = LoopLog.load(loop.save(tmp_path / "loop.npz"))
+    for f in dataclasses.fields(LoopLog):
+        a, b = getattr(loaded, f.name), getattr(loop, f.name)
+        if isinstance(b, np.ndarray):
+            _same(a, b, f.name)
+        else:
+            assert a == b, f.name
+    assert loaded.fallback.tolist() == [False, False, True, False, False]
