@@ -94,6 +94,14 @@ def add_mpc(sub) -> None:
                    help="a 0.1 s horizontal push on the centre at time T [s, N, N], the force "
                         f"at most {L['push_N']:g} N")
     p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument("--estimator", type=choice("estimator", ("truth", "ekf", "mhe")),
+                   default="truth", metavar="{truth,ekf,mhe}",
+                   help="what the controller sees: truth (the plant's state, with --noise), or "
+                        "an extended Kalman filter / moving-horizon estimator on --sensors")
+    p.add_argument("--sensors", default="imu,encoders", metavar="LIST",
+                   help="sensors for --estimator ekf|mhe: imu, encoders, position:HZ (a "
+                        "position fix at HZ, a divisor of the 100 Hz sensor rate); default "
+                        "imu,encoders (then x, y come from rolling odometry and drift)")
     p.add_argument("--plant", type=choice("plant", ("model", "mujoco")), default="model",
                    metavar="{model,mujoco}",
                    help="the simulated robot: model (cvodes on the model's equations, end "
@@ -121,6 +129,9 @@ def _reference(args):
 
 def _check_run(args) -> None:
     """Refuse runs that would do nothing or run for too long."""
+    if getattr(args, "estimator", "truth") != "truth" and args.noise:
+        raise CliError("--noise is for --estimator truth; with an estimator the sensors' own "
+                       "noise is used")
     if getattr(args, "friction", None) is not None and args.plant != "mujoco":
         raise CliError("--friction needs --plant mujoco (the model's plant rolls without slip)")
     if getattr(args, "plant", "model") == "mujoco":
@@ -159,6 +170,11 @@ def run_mpc(args) -> int:
         reference = _reference(args)
         floor, obstacles, margin = terrain_from_args(args)
         check_clear(obstacles, (0.0, 0.0), params.radius, margin, "start")
+        sensors = None
+        if args.estimator != "truth":
+            from sphererobot.sensors import SensorSpec
+
+            sensors = SensorSpec.parse(args.sensors)
         tracker, build_s = build_path_tracker(params, rate=args.rate, horizon=args.horizon,
                                               scheme=args.scheme, floor=floor,
                                               obstacles=obstacles, obstacle_margin=margin)
@@ -167,14 +183,24 @@ def run_mpc(args) -> int:
           "steps (Ctrl-C stops and writes the run so far)", flush=True)
     result, stop = track_path(tracker, reference, duration=args.duration,
                               mismatch=args.mismatch, noise=args.noise, push=args.push,
-                              seed=args.seed, plant=args.plant, friction=args.friction)
+                              seed=args.seed, plant=args.plant, friction=args.friction,
+                              estimator=args.estimator, sensors=sensors)
     save_tracking(result, args.out, stop_reason=stop)
+    estimated = result if hasattr(result, "tracking") else None
+    if estimated is not None:
+        result = estimated.tracking
     m = result.metrics()
     print(f"tracked {reference.name} for {result.t[-1]:.3g} s ({args.scheme}, built in "
           f"{build_s:.1f} s): RMS error {1e3 * m['rms_tracking_error_m']:.1f} mm, max "
           f"{1e3 * m['max_tracking_error_m']:.1f} mm; step time median "
           f"{1e3 * m['step_time_median_s']:.2f} ms, p95 {1e3 * m['step_time_p95_s']:.2f} ms, "
           f"max {1e3 * m['step_time_max_s']:.2f} ms; solver failures {m['solver_failures']}")
+    if estimated is not None:
+        e = estimated.metrics()
+        print(f"estimator {args.estimator} on {args.sensors}: RMS position error "
+              f"{1e3 * e['rms_position_error_m']:.1f} mm, orientation "
+              f"{math.degrees(e['rms_orientation_error_rad']):.2f} deg, time per step median "
+              f"{1e3 * e['estimator_time_median_s']:.2f} ms")
     print(f"wrote {args.out}")
     if stop:
         print(f"stopped early after {m['steps']} steps: {stop}; the files hold the run so far",

@@ -152,11 +152,16 @@ def track_path(tracker: Tracker, reference: PathReference, *, duration: float,
                mismatch: float = 0.0, noise: float = 0.0,
                push: tuple[float, float, float] | None = None, seed: int = 0,
                progress: bool | None = None, plant: str = "model",
-               friction: float | None = None) -> tuple[TrackingResult, str | None]:
+               friction: float | None = None, estimator: str = "truth",
+               sensors=None) -> tuple[TrackingResult, str | None]:
     """Track ``reference`` for ``duration`` seconds against a plant off by ``mismatch``.
 
     ``plant`` is ``"model"`` (cvodes on the model, end stops that keep momentum) or
-    ``"mujoco"`` (an independent multibody engine, with slip at ``friction``).
+    ``"mujoco"`` (an independent multibody engine, with slip at ``friction``). With
+    ``estimator`` ``"ekf"`` or ``"mhe"`` the controller sees the estimate from ``sensors``
+    (:class:`~sphererobot.sensors.SensorSpec`, default IMU and encoders) instead of the true
+    state, and the result is an
+    :class:`~ocp.rolling.estimation.EstimatedTrackingResult` (``.tracking`` the closed loop).
 
     Signals are only recorded for the run (:func:`ocp.interrupt.deferred`): the loop ends at
     the next step boundary and keeps what it has.
@@ -169,6 +174,18 @@ def track_path(tracker: Tracker, reference: PathReference, *, duration: float,
     params = tracker.robot.params
     plant_params = mismatched(params, mismatch) if mismatch else params
     engine = make_plant(plant, plant_params, floor=tracker.robot.floor, friction=friction)
+    if estimator != "truth":
+        from .estimation import track_estimated
+
+        if noise:
+            raise ValueError("noise is for truth feedback; with an estimator the sensors' own "
+                             "noise is used")
+        with interrupt.deferred():
+            est = track_estimated(tracker, reference, duration=duration, estimator=estimator,
+                                  sensors=sensors, plant_params=plant_params, plant=engine,
+                                  push=tuple(push) if push else None, seed=seed,
+                                  progress=progress)
+        return est, stop_reason_of(est.tracking)
     with interrupt.deferred():
         result = track(tracker, reference, duration=duration, plant_params=plant_params,
                        noise=noise, push=tuple(push) if push else None, seed=seed,
@@ -188,18 +205,26 @@ def stop_reason_of(result: TrackingResult) -> str | None:
 def save_tracking(result: TrackingResult, out: str | Path, *,
                   stop_reason: str | None = None) -> list[Path]:
     """Write ``mpc.json`` (with ``stop_reason``), ``mpc.npz`` and the figures into ``out``,
-    each atomically. A run stopped before its first step gets no figures."""
+    each atomically. A run stopped before its first step gets no figures. An estimated run
+    also writes its estimation errors into ``mpc.json`` and ``estimation.png``."""
     from .tracking_plots import save_tracking_figures
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files = [out / "mpc.json", out / "mpc.npz"]
+    estimated = result if hasattr(result, "tracking") else None
+    loop = estimated.tracking if estimated is not None else result
     write_json(files[0], result.to_json() | {"stop_reason": stop_reason}, indent=None)
     with atomic_path(files[1]) as tmp:
-        result.save(tmp)
-    if result.tau.shape[0] > 0:
+        loop.save(tmp)
+    if loop.tau.shape[0] > 0:
         with staged_dir(out) as stage:
-            names = [p.name for p in save_tracking_figures(result, stage)]
+            names = [p.name for p in save_tracking_figures(loop, stage)]
+            if estimated is not None:
+                from .estimation_plots import save_estimation_figure
+
+                save_estimation_figure(estimated, stage / "estimation.png")
+                names.append("estimation.png")
         files += [out / n for n in names]
     return files
 
