@@ -161,8 +161,8 @@ def main() -> None:
         ("CPU in a case, serial / on a worker", "-",
          f"{m['cpu_s_serial']:.2f} s / {m['cpu_s_dist']:.2f} s"),
         ("per-task overhead", "-", f"{m['overhead_ms']:.0f} ms"),
-        ("cluster start, worker builds", "-", f"{m['start_s']:.1f} s, "
-                                              f"{m['worker_build_s']:.1f} s"),
+        ("cluster start, worker builds", "-",
+         f"{m['start_s']:.1f} s, {m['worker_build_s']:.1f} s"),
         ("outcomes", f"{d['feasible']} feasible", f"{m['failed']} failed"),
         ("accuracy", f"replay miss <= {d['max_replay_miss_m']:.1e} m",
          f"RMS error median {m['rms_median_mm']:.1f} mm"),

@@ -166,7 +166,7 @@ class SweepResult:
 
     def to_json(self) -> dict:
         """Counts, times and where the files are."""
-        return {"cases": int(len(self.table)), **self.counts(), "ran": self.ran,
+        return {"cases": len(self.table), **self.counts(), "ran": self.ran,
                 "resumed": self.resumed, "stopped_early": self.stopped_early,
                 "workers": self.workers, "elapsed_s": self.elapsed_s,
                 "out": str(self.out) if self.out else None}
@@ -180,14 +180,15 @@ def _check_cases(cases: Sequence[dict]) -> list[dict]:
             raise ValueError(f"case {i} must be a dict with a 'case_id', got {case!r:.80}")
         cid = case["case_id"]
         if isinstance(cid, bool) or not isinstance(cid, (str, int)):
-            raise ValueError(f"case_id {cid!r} must be a str or an int")
+            raise ValueError(f"case_id {cid!r} must be a str or an int")  # noqa: TRY004
         if cid in seen:
             raise ValueError(f"case_id {cid!r} is not unique")
         seen.add(cid)
         for k, v in case.items():
             if not isinstance(v, SCALARS):
-                raise ValueError(f"case {cid!r}: input {k!r} is a {type(v).__name__}; case "
-                                 "inputs are flat scalars (str, int, float, bool, None)")
+                raise ValueError(  # noqa: TRY004 (bad input is a ValueError here)
+                    f"case {cid!r}: input {k!r} is a {type(v).__name__}; case inputs are "
+                    "flat scalars (str, int, float, bool, None)")
     return cases
 
 
@@ -348,8 +349,8 @@ def run_sweep(fn: Callable[[dict], dict], cases: Sequence[dict], *,
             if a:
                 arrays[case["case_id"]] = a
     table = pd.DataFrame(rows)
-    dataset = trajectory_dataset(arrays, [r["case_id"] for r in rows], getattr(fn, "array_dims", {})) \
-        if arrays else None
+    dims = getattr(fn, "array_dims", {})
+    dataset = trajectory_dataset(arrays, [r["case_id"] for r in rows], dims) if arrays else None
     if store is not None:
         store.out.mkdir(parents=True, exist_ok=True)
         write_atomic(store.out / "results.parquet", lambda p: table.to_parquet(p, index=False))

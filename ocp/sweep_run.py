@@ -232,7 +232,7 @@ def _map(client, fn, todo: list[dict], finished, time_limit_s: float | None) -> 
             case, _t = inflight.pop(fut)
             try:
                 rec = fut.result()
-            except Exception as exc:  # the worker died or the task failed outside the case
+            except Exception as exc:  # noqa: BLE001 (a dead worker is one case's error)
                 rec = {"case": case, "row": {}, "arrays": {}, "status": "error",
                        "reason": _one_line(exc), "elapsed_s": math.nan, "cpu_s": math.nan,
                        "worker": ""}

@@ -8,6 +8,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -116,8 +117,9 @@ class DesignCase:
     no_slip: bool = False
     replay: bool = True
     trajectories: bool = field(default=False, repr=False)  # not part of the recipe
-    timing_columns = ("solve_time_s",)
-    array_dims = {"t": ("node",), "position": ("node", "xy"), "tau": ("interval", "motor")}
+    timing_columns: ClassVar[tuple[str, ...]] = ("solve_time_s",)
+    array_dims: ClassVar[dict[str, tuple[str, ...]]] = {
+        "t": ("node",), "position": ("node", "xy"), "tau": ("interval", "motor")}
 
     def planner(self, params: RobotParams, horizon: float):
         """This process's planner for the structure of ``params``'s plans."""
@@ -133,8 +135,8 @@ class DesignCase:
             SphereRobot(RobotParams.preset(self.preset), "quaternion"), task, self.solver))
 
     def __call__(self, case: dict) -> dict:
-        from .planning import rest_state
         from .planning import replay as replay_plan
+        from .planning import rest_state
 
         params = params_with(RobotParams.preset(self.preset),
                              {k[2:]: v for k, v in case.items() if k.startswith("p_")})

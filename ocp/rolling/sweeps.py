@@ -7,10 +7,11 @@ Both map cases to rows with the generic runner (:func:`ocp.sweep.run_sweep`):
   optional push at a random time, direction and size. A run *fails* by a criterion the user
   sets (:class:`FailCriterion`): by default when the centre strays more than 0.15 m from the
   reference at any period, or the plant state stops being finite.
-- :func:`design_sweep` (in :mod:`ocp.rolling.sweep_design`): plans over a grid or a random sample of design parameters and tasks
-  (targets, horizons). Each case says whether the plan is feasible, infeasible (the robot's
-  limits explain the failure or the solver proved it) or not converged, with the objective,
-  the solve time, the miss of the cvodes replay, the peak torque and the friction used.
+- :func:`design_sweep` (in :mod:`ocp.rolling.sweep_design`): plans over a grid or a random
+  sample of design parameters and tasks (targets, horizons, floor slopes). Each case says
+  whether the plan is feasible, infeasible (the robot's limits explain the failure or the
+  solver proved it) or not converged, with the objective, the solve time, the miss of the
+  cvodes replay, the peak torque and the friction used.
 
 Every worker builds its tracker or planner once (:func:`ocp.sweep.worker_cache`); a case
 changes only the plant, the noise and the push, or the design's parameters.
@@ -21,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, ClassVar, Literal
 
 import numpy as np
 
@@ -293,9 +294,11 @@ class McCase:
 
     scenario: McScenario
     trajectories: bool = field(default=False, repr=False)  # not part of the recipe
-    timing_columns = ("step_time_median_s", "step_time_p95_s", "step_time_max_s")
-    array_dims = {"t": ("time",), "position": ("time", "xy"), "reference": ("time", "xy"),
-                  "tau": ("step", "motor")}
+    timing_columns: ClassVar[tuple[str, ...]] = (
+        "step_time_median_s", "step_time_p95_s", "step_time_max_s")
+    array_dims: ClassVar[dict[str, tuple[str, ...]]] = {
+        "t": ("time",), "position": ("time", "xy"), "reference": ("time", "xy"),
+        "tau": ("step", "motor")}
 
     def tracker(self):
         """This process's tracker for the scenario (built on first use)."""
@@ -358,6 +361,9 @@ def monte_carlo(scenario: McScenario, n: int, *, seed: int = 0,
     return run_sweep(McCase(scenario=scenario, trajectories=trajectories), cases,
                      criterion=fail or FailCriterion(), trajectories=trajectories, **sweep)
 
+
+if TYPE_CHECKING:
+    from .sweep_design import DesignCase, design_cases, design_sweep, plan_outcome
 
 _DESIGN = ("DesignCase", "design_cases", "design_sweep", "plan_outcome")
 
