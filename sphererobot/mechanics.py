@@ -3,7 +3,7 @@
 The rolling constraint (eqs. 24-25) is built into the velocities: the generalised speeds are the
 body angular velocity ``w`` and the rail speeds ``d_dot``; the centre's velocity follows from
 rolling, so the two multipliers of the paper's eq. (15) never appear and the residual of eqs.
-(24)-(25) stays at rounding level (PHYSICS.md item 6).
+(24)-(25) stays at rounding level (docs/physics.md, item 6).
 
 Kane's equations with these speeds are the balance of angular momentum about the contact point
 plus the four rail equations. Everything here is expressed in body coordinates; the orientation

@@ -2,7 +2,7 @@
 
 Lagrange's equations in the nine generalised coordinates of eq. (7),
 ``q = [phi, theta, psi, x, y, d1, d2, d3, d4]``, with the two rolling constraints (eqs. 24-25)
-kept as constraints with multipliers, as the paper does, corrected by the project's PHYSICS.md notes:
+kept as constraints with multipliers, as the paper does, corrected by the project's physics notes (docs/physics.md):
 
 - ``p_i = (x, y, 0) + R_WB d_i u_i`` with ``R_WB = Rz(phi) Rx(theta) Rz(psi)`` (items 1, eq. 6),
 - ``K = 1/2 M (xdot^2 + ydot^2) + 1/2 w_B^T I_s w_B + sum 1/2 m |p_i dot|^2`` (item 2: ``m``),
@@ -93,7 +93,7 @@ class RefParams:
 
 
 class LagrangeReference:
-    """The constrained Lagrangian model of the paper, corrected per PHYSICS.md."""
+    """The constrained Lagrangian model of the paper, corrected per docs/physics.md."""
 
     def __init__(self, prm: RefParams) -> None:
         self.prm = prm
@@ -169,7 +169,7 @@ class LagrangeReference:
         return qdd, lam, zdd
 
     def normal_force(self, q, qd, tau) -> float:
-        """``N = (M + 4 m) g + m sum zddot_i`` (PHYSICS.md item 8)."""
+        """``N = (M + 4 m) g + m sum zddot_i`` (docs/physics.md, item 8)."""
         _, _, zdd = self.solve(q, qd, tau)
         prm = self.prm
         return (prm.M + 4 * prm.m) * prm.g + prm.m * float(np.sum(zdd))

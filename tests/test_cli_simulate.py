@@ -19,7 +19,7 @@ def test_simulate_fig4__writes_figures_and_holds_energy_and_rolling(tmp_path, ca
     for name in ("path.png", "energy.png", "residual.png", "trajectory.csv", "summary.json"):
         assert (tmp_path / name).stat().st_size > 0, name
     summary = json.loads((tmp_path / "summary.json").read_text())
-    # Masses held by the motors do no work: the energy is constant (PHYSICS.md 5b).
+    # Masses held by the motors do no work: the energy is constant (docs/physics.md, item 5b).
     assert summary["energy_drift"] < 1e-8
     assert summary["max_abs_rolling_residual"] < 1e-10
     assert summary["stop_reason"] is None

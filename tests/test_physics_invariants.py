@@ -1,4 +1,4 @@
-"""Physical invariants the model must satisfy (PHYSICS.md, "Checks a correct model passes")."""
+"""Physical invariants the model must satisfy (docs/physics.md, "Checks a correct model passes")."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ ORIENTATIONS = ("euler", "quaternion")
 # Paper case, consistent form of eq. (33) (PHYSICS item 5): the rates fix xdot, ydot by rolling.
 PAPER_Q = [0.0, np.pi / 2, np.pi / 2, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
 PAPER_RATES = [0.0, -2 * np.pi, 2 * np.pi, 0.0, 0.0, 0.0, 0.0]
-PAPER_END = (-2.8265, 4.9907)  # PHYSICS.md, masses free, no rail stops, 10 s
+PAPER_END = (-2.8265, 4.9907)  # docs/physics.md, section 3: masses free, no rail stops, 10 s
 
 DAMPED = RobotParams.paper().replace(motor_damping=0.3, rolling_damping=0.2, pulley_radius=0.7,
                                      shell_inertia=(0.3, 0.4, 0.5))
@@ -66,7 +66,7 @@ def test_energy__conserved_on_paper_case_with_free_masses(orientation):
     t = np.linspace(0.0, 10.0, 201)
     X = integrate_f(robot, x0, np.zeros(4), t, tol=1e-10)
     E = eval_rows(robot.energy, X).ravel()
-    assert E[0] == pytest.approx(99.683, abs=1e-3)  # PHYSICS.md: "about 99.68"
+    assert E[0] == pytest.approx(99.683, abs=1e-3)  # docs/physics.md, section 3: 99.683 J
     drift = np.abs(E - E[0]).max() / abs(E[0])
     assert drift <= 1e-8, f"relative energy drift {drift:.3g}"
     xy = X[-1, [robot.index("x"), robot.index("y")]]

@@ -1,5 +1,5 @@
 """The singularity-free (quaternion) form: agreement with the Euler form, and physics through the
-poses where the Euler form is singular (PHYSICS.md item 7)."""
+poses where the Euler form is singular (docs/physics.md, item 7)."""
 
 from __future__ import annotations
 
