@@ -117,8 +117,10 @@ folder = tempfile.mkdtemp()
 path = os.path.join(folder, "F.casadi")
 robot.F.save(path)
 F2 = ca.Function.load(path)
-print(np.abs(np.array(F2(x, [1, 0, -1, 0.5], 0.05, robot.p_default)) - np.array(robot.F(x, [1, 0, -1, 0.5], 0.05))).max())
-assert np.allclose(np.array(F2(x, [1, 0, -1, 0.5], 0.05, robot.p_default)), np.array(robot.F(x, [1, 0, -1, 0.5], 0.05)), atol=0)
+loaded = np.array(F2(x, [1, 0, -1, 0.5], 0.05, robot.p_default))
+original = np.array(robot.F(x, [1, 0, -1, 0.5], 0.05))
+print("largest difference:", np.abs(loaded - original).max())
+assert np.array_equal(loaded, original)
 
 # %% [markdown]
 # ## C code
