@@ -166,3 +166,29 @@ def test_cli_sweep_design__writes_the_feasibility_map(tmp_path, capsys):
     assert table["peak_torque_nm"].iloc[0] <= 1.0 + 1e-6
     assert (tmp_path / "feasibility.png").stat().st_size > 1000
     assert json.loads((tmp_path / "summary.json").read_text())["map"][0] == "p_torque_limit"
+
+
+@pytest.mark.slow
+def test_cli_sweep_mc__ctrl_c_writes_the_cases_so_far_and_the_rerun_finishes(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    argv = [sys.executable, "-m", "ocp.cli", "sweep", "mc", "--n", "6", "--duration", "1.5",
+            "--serial", "--out", str(tmp_path)]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    journal = tmp_path / "journal.jsonl"
+    deadline = time.monotonic() + 120
+    while not (journal.exists() and journal.read_text().count("\n") >= 2):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    done = journal.read_text().count("\n")
+    assert 2 <= done < 6
+    assert len(pd.read_parquet(tmp_path / "results.parquet")) == done
+    rerun = subprocess.run(argv, check=False, capture_output=True, text=True, timeout=120)
+    assert rerun.returncode == 0, rerun.stderr
+    assert f"{6 - done} run, {done} resumed" in rerun.stdout
