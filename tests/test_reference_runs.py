@@ -2,9 +2,9 @@
 
 The runs are defined once, in ``tests/data/make_reference_runs.py`` (which also regenerates
 the files). The tolerances are a few orders above the solvers' own (cvodes at 1e-10, IPOPT at
-1e-8, HPIPM at 1e-6 on the QP) and far below what a bug moves: the plan's cost moved by 2e-5
-with a wrong factor in the step Jacobian, the closed loop's path by millimetres with a swapped
-weight.
+1e-8, HPIPM at 1e-6 on the QP) and far below what a bug moves: a wrong factor in the step
+Jacobian moved this plan's torques by 0.15 N m and its cost by 0.03, a swapped weight the closed
+loop's path by 30 mm. On the machine that made the files the runs repeat bit for bit.
 """
 
 from __future__ import annotations
@@ -57,5 +57,7 @@ def test_plan__matches_the_stored_plan_and_replay():
 def test_mpc__matches_the_stored_closed_loop():
     old = _stored("mpc")
     assert old["success"].all() and old["u"].shape == (10, 4)
-    _compare(RUNS.mpc_run(), old, {"x": 1e-8, "u": 1e-6, "position": 1e-8, "reference": 1e-12})
+    # HPIPM stops at 1e-6 on each QP, and ten steps compound it: 1e-5 N m, 1e-6 m (a swapped
+    # weight moved the torques by 2 N m and the path by 30 mm).
+    _compare(RUNS.mpc_run(), old, {"x": 1e-6, "u": 1e-5, "position": 1e-6, "reference": 1e-12})
 
