@@ -120,7 +120,8 @@ class FailCriterion:
     max_solver_failures : int, optional
         Controller steps allowed to fail.
 
-    A run whose plant state stops being finite (it stopped early) always fails.
+    A run that stopped early (the plant's integrator failed or its state stopped being finite)
+    always fails.
     """
 
     max_error_m: float | None = 0.15
@@ -137,7 +138,7 @@ class FailCriterion:
     def __call__(self, row: dict) -> str | None:
         """Why ``row`` failed, or ``None``."""
         if row.get("stopped_early"):
-            return "the run stopped early (plant state not finite)"
+            return f"the run stopped early: {row.get('stop_reason') or 'plant state not finite'}"
         checks = (("max_error_m", "max_error_m", "max tracking error {:.3g} m > {:g} m"),
                   ("rms_error_m", "rms_error_m", "RMS tracking error {:.3g} m > {:g} m"),
                   ("max_impacts", "end_stop_impacts", "{:d} end-stop impacts > {:d}"),
@@ -331,6 +332,7 @@ class McCase:
                "final_error_m": float(result.tracking_error[-1]),
                "solver_failures": m["solver_failures"], "end_stop_impacts": m["end_stop_impacts"],
                "steps": m["steps"], "stopped_early": m["stopped_early"],
+               "stop_reason": m.get("stop_reason") or "",
                **{k: m[k] for k in self.timing_columns}}
         if self.trajectories:
             row.update(t=result.t, position=result.position, reference=result.reference,
@@ -354,8 +356,8 @@ def monte_carlo(scenario: McScenario, n: int, *, seed: int = 0,
     ``sweep`` goes to :func:`ocp.sweep.run_sweep` (``out``, ``workers``, ``scheduler``,
     ``serial``, ``time_limit_s``, ``resume``, ``progress``). Each row holds the case's inputs
     (``seed``, ``noise_seed``, ``push_*``, ``plant_*``), ``rms_error_m``, ``max_error_m``,
-    ``final_error_m``, ``solver_failures``, ``end_stop_impacts``, ``steps``, ``stopped_early``
-    and the controller's step times [s].
+    ``final_error_m`` [m], ``solver_failures``, ``end_stop_impacts``, ``steps``,
+    ``stopped_early``, ``stop_reason`` and the controller's step times [s].
     """
     cases = mc_cases(scenario, n, seed=seed, param_errors=tuple(param_errors))
     return run_sweep(McCase(scenario=scenario, trajectories=trajectories), cases,
