@@ -100,6 +100,8 @@ def _add_sweep_options(p: argparse.ArgumentParser) -> None:
                    help="record a case running longer than S seconds as timed out")
     p.add_argument("--no-resume", action="store_true",
                    help="start afresh instead of skipping the cases already in --out")
+    p.add_argument("--retry", action="store_true",
+                   help="on resume, run the recorded cases that raised or timed out again")
     p.add_argument("--trajectories", action="store_true",
                    help="also write every case's arrays to trajectories.nc")
 
@@ -213,7 +215,8 @@ def _sweep_kwargs(args) -> dict:
         raise CliError("sphererobot sweep: --serial and --scheduler exclude each other")
     return {"out": args.out, "workers": args.workers, "scheduler": args.scheduler,
             "serial": args.serial, "time_limit_s": args.time_limit,
-            "resume": not args.no_resume, "progress": True}
+            "resume": not args.no_resume, "progress": True,
+            "retry": ("error", "timeout") if args.retry else ()}
 
 
 def _where(result) -> str:
