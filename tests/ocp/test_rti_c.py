@@ -10,6 +10,7 @@ import subprocess
 import casadi as ca
 import numpy as np
 import pytest
+import scipy.linalg
 import scipy.sparse
 
 import ocp
@@ -136,7 +137,7 @@ def _kkt_violation(h, q, A, b, lb, ub, dw):
     act = low | up
     K = np.vstack([A, np.eye(dw.size)[act]]).T
     rhs = -(h @ dw + q)
-    mult = np.linalg.lstsq(K, rhs, rcond=None)[0]
+    mult = scipy.linalg.lstsq(K, rhs, lapack_driver="gelsy")[0]  # QR: faster than the SVD
     nu = mult[A.shape[0]:]
     wrong = np.where(low[act], nu, -nu)  # a lower bound pushes up: its multiplier is <= 0
     scale = max(1.0, np.max(np.abs(q)))
@@ -327,12 +328,10 @@ def test_exported_closed_loop__compiled_with_gcc_matches_python(robot_case, tmp_
     tracker, c, x0, path = robot_case
     steps = 50
     ex = export_controller(tracker, tmp_path, reference=path, x0=x0, steps=steps)
-    # The generated model files at -O0 (4 s against 30 s at -O1): this checks the exported C,
-    # not its speed; the solver and main.c with the export's own flags.
-    generated = ("rti_model.c", "rti_simd.c")
-    fast = [("gcc", "-c", "-O0", c, "-o", c[:-2] + ".o") for c in generated
-            if (tmp_path / c).exists()]
-    for cmd in (*fast, *(c for c in ex.build if c[-3] not in generated)):
+    # CasADi's model file at -O0 (1 s): this checks the exported C, not its speed; the rest
+    # with the export's own flags (rti_simd.c takes 25 s at -O1 -march=native, 72 s at -O0).
+    fast = ("gcc", "-c", "-O0", "rti_model.c", "-o", "rti_model.o")
+    for cmd in (fast, *(c for c in ex.build if c[-3] != "rti_model.c")):
         subprocess.run(cmd, cwd=tmp_path, check=True, capture_output=True)
     out = subprocess.run(["./closed_loop", "scenario.txt"], cwd=tmp_path, check=True,
                          capture_output=True, text=True).stdout.split("\n")
