@@ -1,13 +1,15 @@
 """Generate the C of the condensed real-time iteration and compile it once into a cached library.
 
-Two translation units with their own flags (issue 12: choose flags per function where they
-pay): the CasADi code of the model parts (1.8 MB of straight-line C for the robot: ``-O1
--march=native`` compiles it in about 30 s; ``-O3`` took about 60 s for a 25 % faster
-linearisation) and the hand-written condensing, QP and driver of ``rti.c`` (small loops over
-fixed sizes: ``-O3 -march=native`` vectorises them, 2.5x faster condensing than ``-O1``; it
-compiles in a second). Each object file is cached in :func:`ocp.compile.cache_dir` under a
-key of its source, flags and compiler, and the library under the key of both, so the model
-is compiled once for all solver variants.
+Three translation units with their own flags (issue 12: choose flags per function where they
+pay): the stage linearisation on vectors of four stages (``rti_simd.c``, 2.3 MB of
+straight-line C for the robot: ``-O1 -march=native`` compiles it in about 25 s), CasADi's
+code of the cost blocks (``rti_model.c``, small) and the hand-written condensing, QP and
+driver of ``rti.c`` (small loops over fixed sizes: ``-O3 -march=native`` vectorises them,
+about 3x faster condensing than ``-O1`` without it; it compiles in a second). Without the
+vector unit CasADi's scalar stage linearisation is in ``rti_model.c`` (1.8 MB: about 30 s at
+-O1, 60 s at -O3 for a 25 % faster linearisation). Each object file is cached in
+:func:`ocp.compile.cache_dir` under a key of its source, flags and compiler, and the library
+under the key of all of them, so a change of the solver does not recompile the model.
 """
 
 from __future__ import annotations
