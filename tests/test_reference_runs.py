@@ -57,7 +57,19 @@ def test_plan__matches_the_stored_plan_and_replay():
 def test_mpc__matches_the_stored_closed_loop():
     old = _stored("mpc")
     assert old["success"].all() and old["u"].shape == (10, 4)
-    # HPIPM stops at 1e-6 on each QP, and ten steps compound it: 1e-5 N m, 1e-6 m (a swapped
-    # weight moved the torques by 2 N m and the path by 30 mm).
-    _compare(RUNS.mpc_run(), old, {"x": 1e-6, "u": 1e-5, "position": 1e-6, "reference": 1e-12})
+    # The condensed C iteration solves each QP to 1e-10 (a swapped weight moved the torques by
+    # 2 N m and the path by 30 mm).
+    _compare(RUNS.mpc_run(), old, {"x": 1e-8, "u": 1e-7, "position": 1e-8, "reference": 1e-12})
+
+
+def test_mpc_hpipm__matches_its_stored_closed_loop_and_the_condensed_one():
+    old = _stored("mpc_hpipm")
+    assert old["success"].all() and old["u"].shape == (10, 4)
+    # HPIPM stops at 1e-6 on each QP, and ten steps compound it: 1e-5 N m, 1e-6 m.
+    _compare(RUNS.mpc_hpipm_run(), old, {"x": 1e-6, "u": 1e-5, "position": 1e-6,
+                                         "reference": 1e-12})
+    # The two controllers solve the same QPs: apart only by HPIPM's tolerance.
+    condensed = _stored("mpc")
+    assert np.abs(condensed["position"] - old["position"]).max() < 1e-4
+    assert np.abs(condensed["u"] - old["u"]).max() < 0.1  # 0.07 N m seen, of 5
 

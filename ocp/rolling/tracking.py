@@ -77,6 +77,14 @@ class TrackingSpec:
     obstacle_weight : float
         ``w_o`` [1/m^2]: heavy, so that entering an obstacle costs far more than any
         tracking error.
+    qp : {"auto", "condensed-c", "hpipm"}
+        How a real-time iteration is computed. ``"condensed-c"``: the whole iteration as one
+        generated C call (:mod:`ocp.rti_c`: the states eliminated, a dense active-set QP in
+        the torques; about 5x faster per step than HPIPM here, the same QP solution to its
+        tolerance). ``"hpipm"``: :class:`~ocp.mpc.MpcController`, linearisation in CasADi and
+        HPIPM. ``"auto"`` (default): condensed-c for ``scheme="rti"``, falling back to HPIPM
+        with a warning where it cannot be built (no C compiler); HPIPM's NLP solver for
+        ``"full"``.
     """
 
     intervals: int = 20
@@ -93,6 +101,7 @@ class TrackingSpec:
     obstacles: tuple[Obstacle, ...] = ()
     obstacle_margin: float = 0.0
     obstacle_weight: float = 1e5
+    qp: Literal["auto", "condensed-c", "hpipm"] = "auto"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "obstacles", as_obstacles(self.obstacles))
@@ -111,6 +120,11 @@ class TrackingSpec:
                 raise ValueError(f"{name}={v!r} must be a finite number >= 0")
         if self.scheme not in ("rti", "full"):
             raise ValueError(f"scheme={self.scheme!r} is not allowed; choose 'rti' or 'full'")
+        if self.qp not in ("auto", "condensed-c", "hpipm"):
+            raise ValueError(f"qp={self.qp!r} is not allowed; choose 'auto', 'condensed-c' or "
+                             "'hpipm'")
+        if self.qp == "condensed-c" and self.scheme != "rti":
+            raise ValueError("qp='condensed-c' is a real-time iteration: it needs scheme='rti'")
 
 
 def mismatched(params: RobotParams, fraction: float) -> RobotParams:
@@ -145,7 +159,7 @@ class Tracker:
 
     robot: SphereRobot
     spec: TrackingSpec
-    controller: MpcController
+    controller: object  # MpcController or ocp.rti_c.CondensedRtiController
     rail_range: tuple[float, float] | None
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
@@ -266,13 +280,29 @@ def build_tracker(robot: SphereRobot, spec: TrackingSpec | None = None) -> Track
         lbu=[-tl] * 4, ubu=[tl] * 4, stage_residual=residual,
         terminal_residual=terminal_residual,
         n_ref=4)
-    tr = transcribe(problem, MultipleShooting(substeps=spec.substeps, compiled=True,
-                                              bound_substeps=False))
-    # HPIPM's speed_abs mode at 1e-6 needs 5-6 iterations where speed needs 11 (9 at 1e-4),
-    # with the first control within 1e-3 N m of a QP solved to 1e-10 (measured mid-run on the
-    # benchmark path) and the same tracking error.
-    controller = MpcController(tr, MpcOptions(scheme=spec.scheme, qp_tol=1e-6,
-                                              qp_mode="speed_abs"))
+    condensed = spec.scheme == "rti" and spec.qp in ("auto", "condensed-c")
+    controller = None
+    if condensed:
+        # The C controller generates its own stage code, so the compiled step is not needed.
+        from ..rti_c import CondensedRtiController
+
+        tr = transcribe(problem, MultipleShooting(substeps=spec.substeps, compiled=False,
+                                                  bound_substeps=False))
+        try:
+            controller = CondensedRtiController(tr)
+        except (RuntimeError, OSError) as exc:
+            if spec.qp == "condensed-c":
+                raise
+            log.warning("the C controller could not be built (%s); using HPIPM",
+                        str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+    if controller is None:
+        tr = transcribe(problem, MultipleShooting(substeps=spec.substeps, compiled=True,
+                                                  bound_substeps=False))
+        # HPIPM's speed_abs mode at 1e-6 needs 5-6 iterations where speed needs 11 (9 at
+        # 1e-4), with the first control within 1e-3 N m of a QP solved to 1e-10 (measured
+        # mid-run on the benchmark path) and the same tracking error.
+        controller = MpcController(tr, MpcOptions(scheme=spec.scheme, qp_tol=1e-6,
+                                                  qp_mode="speed_abs"))
     return Tracker(robot=robot, spec=spec, controller=controller,
                    rail_range=spec.rail_range or _soft_rails(p))
 

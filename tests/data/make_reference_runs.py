@@ -7,7 +7,8 @@ a wrong factor in a Jacobian, a swapped weight, a constraint one node late):
 - ``simulation.npz``: the paper's robot released with one mass off balance, 1 s, cvodes;
 - ``plan.npz``: a 0.5 m roll through a waypoint in 2 s (N = 10) with IPOPT, and its cvodes
   replay;
-- ``mpc.npz``: 0.5 s of real-time-iteration tracking of a line against the nominal plant.
+- ``mpc.npz``: 0.5 s of real-time-iteration tracking of a line against the nominal plant, with
+  the default controller (the condensed C iteration); ``mpc_hpipm.npz`` the same with HPIPM.
 
 Regenerate only after a change that is meant to move these numbers, and say why in the commit.
 """
@@ -45,19 +46,24 @@ def plan_run() -> dict[str, np.ndarray]:
             "replay_max_deviation_m": np.array(rep["max_deviation_m"])}
 
 
-def mpc_run() -> dict[str, np.ndarray]:
+def mpc_run(qp: str = "auto") -> dict[str, np.ndarray]:
     from ocp.rolling.references import line
     from ocp.rolling.tracking import TrackingSpec, build_tracker, track
     from sphererobot import RobotParams, SphereRobot
 
     robot = SphereRobot(RobotParams.paper())
-    tracker = build_tracker(robot, TrackingSpec(intervals=10))
+    tracker = build_tracker(robot, TrackingSpec(intervals=10, qp=qp))
     result = track(tracker, line(1.0, speed=0.4, ramp=0.5), duration=0.5)
     return {"t": result.t, "x": result.x, "u": result.tau, "position": result.position,
             "reference": result.reference, "success": result.success}
 
 
-RUNS = {"simulation": simulation_run, "plan": plan_run, "mpc": mpc_run}
+def mpc_hpipm_run() -> dict[str, np.ndarray]:
+    return mpc_run("hpipm")
+
+
+RUNS = {"simulation": simulation_run, "plan": plan_run, "mpc": mpc_run,
+        "mpc_hpipm": mpc_hpipm_run}
 
 
 def main() -> None:
