@@ -18,6 +18,7 @@ from .geometry import (
 from .floor import Floor, up_direction
 from .mechanics import BodyDynamics, ModelParams
 from .params import RobotParams
+from .rails import check_rails
 
 __all__ = ["Orientation", "ParametricFunction", "RollingConsistencyWarning", "SphereRobot"]
 
@@ -340,13 +341,7 @@ class SphereRobot:
         return arr
 
     def _check_rails(self, d: np.ndarray) -> None:
-        p = self.params
-        tol = 1e-9 * p.radius
-        for i, di in enumerate(d):
-            if not p.rail_min - tol <= di <= p.rail_max + tol:
-                raise ValueError(
-                    f"d{i + 1}={float(di)!r} is outside the rail range [{p.rail_min}, {p.rail_max}] m"
-                )
+        check_rails(self.params, d)  # the one rail-range check (sphererobot.rails)
 
     def state_from_euler(self, q, rates) -> np.ndarray:
         """State of this model from the paper's coordinates.
