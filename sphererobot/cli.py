@@ -229,11 +229,15 @@ def write_json(path: Path, data: dict) -> Path:
 
 
 # -- logging ------------------------------------------------------------------------------------
+#: Loggers whose INFO lines say that a compile of seconds is under way (shown by default).
+_COMPILE_LOGGERS = ("ocp.compile", "ocp.rti_c.build")
+
+
 class OneLineHandler(logging.Handler):
     """Log records as one line each on the current ``sys.stderr``.
 
-    Without ``-v``: warnings of every logger, and the compile cache's INFO lines (``ocp.compile``,
-    which explain a silent stretch of seconds). A warning repeated with the same text template
+    Without ``-v``: warnings of every logger, and the compile caches' INFO lines (``ocp.compile``
+    and the C controller's ``ocp.rti_c.build``, which explain a silent stretch of seconds). A warning repeated with the same text template
     (one per failed MPC step) is shown once. Loggers named in ``muted`` are not shown at all
     (a command that reports the same thing in its own result line mutes them).
     """
@@ -257,7 +261,7 @@ class OneLineHandler(logging.Handler):
                 return False
             self._seen.add(key)
             return True
-        return record.levelno >= logging.INFO and record.name.startswith("ocp.compile")
+        return record.levelno >= logging.INFO and record.name.startswith(_COMPILE_LOGGERS)
 
     def emit(self, record: logging.LogRecord) -> None:
         try:
