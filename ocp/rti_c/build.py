@@ -144,21 +144,50 @@ def build_library(src: CSources, *, model_flags: tuple[str, ...] = MODEL_FLAGS,
     objects = [_object(folder, name, text, flags, cc, tag) for name, text, flags in units]
     key = hashlib.sha256("\0".join([tag, *(o.name for o in objects)]).encode()).hexdigest()
     lib = folder / f"rti_c_{key[:20]}.so"
-    if not lib.exists():
+    if not _trusted(lib):
         partial = folder / f".{lib.name}.{os.getpid()}.tmp"
         try:
             _run([*cc, "-shared", *map(str, objects), "-o", str(partial), "-lm"])
+            _record(partial, lib)
             partial.replace(lib)  # atomic: a concurrent build sees the whole library or none
         finally:
             partial.unlink(missing_ok=True)
     return lib
 
 
+def _digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _record(built: Path, final: Path) -> None:
+    """Write the checksum of ``built`` (about to become ``final``) beside ``final``."""
+    side = final.with_name(final.name + ".sha256")
+    tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
+    tmp.write_text(_digest(built) + "\n")
+    tmp.replace(side)
+
+
+def _trusted(path: Path) -> bool:
+    """True if ``path`` exists and matches the checksum recorded when it was built; a damaged
+    or unrecorded file is removed (with a warning) so that it is built again."""
+    if not path.exists():
+        return False
+    side = path.with_name(path.name + ".sha256")
+    try:
+        ok = side.read_text().strip() == _digest(path)
+    except OSError:
+        ok = False
+    if not ok:
+        log.warning("cached %s is damaged (checksum mismatch or missing); rebuilding", path.name)
+        path.unlink(missing_ok=True)
+    return ok
+
+
 def _object(folder: Path, name: str, text: str, flags: tuple[str, ...], cc: list[str],
             tag: str) -> Path:
     key = hashlib.sha256("\0".join([text, " ".join(flags), tag]).encode()).hexdigest()
     obj = folder / f"{name}_{key[:20]}.o"
-    if obj.exists():
+    if _trusted(obj):
         return obj
     with tempfile.TemporaryDirectory(dir=folder, prefix=".rti_c_build_") as tmp:
         c, o = Path(tmp, name + ".c"), Path(tmp, name + ".o")
@@ -167,6 +196,7 @@ def _object(folder: Path, name: str, text: str, flags: tuple[str, ...], cc: list
         start = time.perf_counter()
         _run([*cc, "-c", "-fPIC", *flags, str(c), "-o", str(o)])
         log.info("compiled %s in %.1f s", name, time.perf_counter() - start)
+        _record(o, obj)
         o.replace(obj)
     return obj
 
