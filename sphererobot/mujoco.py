@@ -341,6 +341,7 @@ class MujocoPlant:
         slip = self.slip_speed()
         if slip > self.options.slip_tolerance:
             self.slip_time += duration
+            self.slip_distance += slip * duration
         return slip
 
     def _at_stop(self) -> np.ndarray:
@@ -349,15 +350,20 @@ class MujocoPlant:
 
     def figures(self) -> dict:
         """The end-stop and slip figures since :meth:`reset` (JSON-ready)."""
+        mu = self.params.friction_coefficient if self.options.friction is None else \
+            self.options.friction
         return {"end_stop_impacts": int(self.impacts), "slip_time_s": float(self.slip_time),
+                "slip_distance_m": float(self.slip_distance),
                 "max_slip_speed_m_s": float(self.max_slip_speed),
-                "slip_tolerance_m_s": float(self.options.slip_tolerance)}
+                "slip_tolerance_m_s": float(self.options.slip_tolerance),
+                "friction": float(mu)}
 
     # -- the Plant interface -----------------------------------------------------------------
     def reset(self) -> None:
         """Zero the impact and slip figures; the next ``step`` loads its state afresh."""
         self.impacts = 0
         self.slip_time = 0.0
+        self.slip_distance = 0.0  # the contact point's slip, integrated [m]
         self.max_slip_speed = 0.0
         self.last_slip_speed = 0.0
         self._last = None

@@ -32,6 +32,10 @@ def test_mpc_plant_mujoco__tracks_and_reports_the_slip_at_low_friction(tmp_path)
     assert data["settings"]["plant"] == "MujocoPlant"
     fig = data["settings"]["plant_figures"]
     assert fig["slip_time_s"] > 0.01 and fig["max_slip_speed_m_s"] > 1e-3
+    assert fig["friction"] == 0.1
+    # The slipped distance lies between the tolerance's and the top speed's over the slip time.
+    assert fig["slip_tolerance_m_s"] * fig["slip_time_s"] <= fig["slip_distance_m"] \
+        <= fig["max_slip_speed_m_s"] * fig["slip_time_s"]
     assert data["rms_tracking_error_m"] < 0.05 and data["solver_failures"] == 0
 
 
