@@ -109,7 +109,7 @@ class RollTask:
     rail_range : (lo, hi), optional
         Planning range of the masses [m]; default the robot's rail range. Kept at least
         ``rail_margin`` inside the rail ends, at the nodes and at the RK4 sub-steps
-        (PHYSICS.md item 9).
+        (docs/physics.md, item 9).
     rail_margin : float
         Clearance from the physical rail ends [m].
     torque_limit : float, optional
@@ -329,7 +329,8 @@ class Planner:
         t = np.linspace(0.0, self.task.horizon, self.task.intervals + 1)
         return self.task.path.position(t)
 
-    def initial_guess(self, x0: np.ndarray, params: RobotParams | None = None) -> np.ndarray:
+    def initial_guess(self, x0: np.ndarray, params: RobotParams | None = None,
+                      floor: Floor | None = None) -> np.ndarray:
         """A rolling guess: the centre on the straight segments, the shell turning with it."""
         tr, robot, task = self.transcription, self.robot, self.task
         N = task.intervals
@@ -362,6 +363,17 @@ class Planner:
                     q = _qmul(dq, q)
                 X[k, 0:4] = q
         U = np.zeros((N, robot.nu))
+        floor = robot.floor if floor is None else floor
+        if not floor.level or np.linalg.norm(pos[-1] - pos[0]) < 1e-9:
+            # On a slope, or holding position: the torques that hold the masses still at the
+            # start (gravity pulls them along their rails), within the limit. From zero
+            # torques IPOPT took 300 iterations to hold position on a level floor (paper
+            # preset with m = 0.2 kg) against 5 from these; on a level floor a roll keeps
+            # the zero guess, which measured as good.
+            theta = robot.parameter_vector(params, floor)
+            tl = task.torque_limit if task.torque_limit is not None else \
+                (params or robot.params).torque_limit
+            U[:] = np.clip(np.asarray(robot.holding_torque(x0, theta)).ravel(), -tl, tl)
         return tr.pack(X, U, task.horizon if task.minimum_time else None)
 
     def bounds(self, params: RobotParams) -> dict:
@@ -394,7 +406,7 @@ class Planner:
                     task.obstacle_margin, "start")
         check_clear(task.obstacles, task.end_point, params.radius, task.obstacle_margin,
                     "target")
-        guess = None if warm_start is not None else self.initial_guess(x0, params)
+        guess = None if warm_start is not None else self.initial_guess(x0, params, floor)
         bounds = None if params == robot.params else self.bounds(params)
         result = self.solver.solve(x0, refs=self.refs(), initial_guess=guess,
                                    warm_start=warm_start, params=theta, bounds=bounds)

@@ -1,0 +1,88 @@
+"""The capability envelope: the static bound against geometry, the planned figures against
+the bounds they must respect, and the command's files and errors."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+
+import numpy as np
+import pytest
+
+from ocp.cli import commands
+from ocp.rolling.capability import CapabilityOptions, _bisect, _Counter, capability
+from ocp.rolling.planning import holding_slope, max_acceleration
+from sphererobot import RobotParams
+from sphererobot.cli import run
+from sphererobot.geometry import RAIL_DIRECTIONS
+
+
+@pytest.mark.parametrize(("preset", "expected"), [("paper", 8.30), ("prototype", 4.41)])
+def test_static_bound__is_asin_of_the_largest_com_shift_over_the_rail_box(preset, expected):
+    p = RobotParams.preset(preset)
+    lo, hi = p.rail_min, p.rail_max
+    # The centre-of-mass offset is linear in d: its largest norm is at a vertex of the box.
+    shift = max(np.linalg.norm(RAIL_DIRECTIONS @ np.array(d)) for d in
+                itertools.product((lo, hi), repeat=4)) * p.moving_mass / p.total_mass
+    bound = math.degrees(math.asin(shift / p.radius))
+    assert holding_slope(p, (lo, hi)) == pytest.approx(bound, rel=1e-12)
+    assert bound == pytest.approx(expected, abs=0.01)
+
+
+def test_bisection__finds_a_threshold_to_its_resolution_and_nan_when_nothing_holds():
+    c = _Counter()
+    found = _bisect(lambda v: v <= 0.3, 0.0, 1.0, 10, c)
+    assert 0.3 - 1 / 2**10 <= found <= 0.3
+    assert math.isnan(_bisect(lambda v: False, 0.0, 1.0, 3, c))
+    assert _bisect(lambda v: True, 0.0, 1.0, 3, c) == 1.0
+
+
+@pytest.mark.slow
+def test_capability__planned_figures_respect_their_physical_bounds():
+    p = RobotParams.paper()
+    o = CapabilityOptions(horizons=(2.0, 4.0), speeds=(0.3,), bisection_steps=3)
+    cap = capability(p, o)
+    bound = cap.holding_bound_deg
+    # Planning reaches part of the static bound: climbing costs more than holding.
+    assert 0 < cap.climb_deg <= cap.hold_deg <= bound
+    assert cap.hold_deg > 0.5 * bound
+    a_cap = max_acceleration(p, (p.rail_min + 1e-3, p.rail_max - 1e-3))
+    for T in o.horizons:
+        # Bang-bang at the instantaneous cap bounds the reach from above.
+        assert 0 < cap.distance_m[T] <= a_cap * T**2 / 4
+    assert cap.distance_m[4.0] > 2 * cap.distance_m[2.0]
+    # A circle at v needs v^2 / rho of centripetal acceleration, within the cap.
+    rho = cap.turn_radius_m[0.3]
+    assert rho >= 0.3**2 / a_cap
+    assert cap.turn_90_s == pytest.approx(0.5 * math.pi * rho / 0.3)
+
+
+@pytest.mark.parametrize(("argv", "match"), [
+    (["--sweep", "foo=1:2:3"], "'foo' is not a design parameter"),
+    (["--sweep", "moving_mass=1:2"], "NAME=LO:HI:N"),
+    (["--sweep", "moving_mass=0.3:0.2:3"], "finite LO < HI"),
+    (["--set", "moving_mass=-1"], "moving_mass=-1.0 must be > 0"),
+    (["--set", "moving_mass"], "NAME=NUMBER"),
+    (["--steps", "20"], "--steps"),
+])
+def test_cli__bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, argv, match):
+    out = tmp_path / "o"
+    assert run(["capability", *argv, "--out", str(out)], extra=commands()) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and match in lines[0], lines
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_cli__sweep_writes_the_envelope_against_the_parameter(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert run(["capability", "--sweep", "moving_mass=0.2:0.3:2", "--horizons", "2",
+                "--speeds", "0.3", "--steps", "1", "--out", str(out)], extra=commands()) == 0
+    data = json.loads((out / "sweep.json").read_text())
+    bounds = [d["holding_bound_deg"] for d in data["designs"]]
+    # Heavier moving masses shift the centre of mass further: a steeper static bound.
+    assert bounds[1] > bounds[0]
+    header = (out / "sweep.csv").read_text().splitlines()[0]
+    assert header.startswith("moving_mass,")
+    assert (out / "sweep.png").stat().st_size > 10_000
