@@ -57,8 +57,8 @@ def add_capability(sub) -> None:
                    help="a design parameter changed from the preset (repeatable), e.g. "
                         "moving_mass=0.3")
     p.add_argument("--horizons", type=floats(None, "--horizons", limit=60.0),
-                   default=[2.0, 4.0, 6.0], metavar="T1,T2,...",
-                   help="durations of the farthest rolls [s] (default 2,4,6)")
+                   default=[2.0, 3.0, 4.0], metavar="T1,T2,...",
+                   help="durations of the farthest rolls [s] (default 2,3,4)")
     p.add_argument("--speeds", type=floats(None, "--speeds", limit=10.0), default=[0.2, 0.4],
                    metavar="V1,V2,...", help="speeds of the tightest turns [m/s] (default "
                                              "0.2,0.4)")

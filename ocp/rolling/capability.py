@@ -14,7 +14,11 @@ For one design (:class:`~sphererobot.RobotParams`) :func:`capability` finds
   circle at that speed, ``pi rho_min / (2 v)``.
 
 Each limit is a bisection over plans (a feasible plan below, none above), so its resolution
-is the bracket over ``2 ** bisection_steps``. A planner is built once per task shape; a slope
+is the bracket over ``2 ** bisection_steps``. A plan the solver does not converge counts as
+infeasible, so each figure is what the planner reaches: a lower bound of what the design can
+do (``nan`` where not even the bracket's easy end converged; IPOPT struggles with horizons
+of 6 s and more on the paper preset, even to hold position, so the default horizons stop at
+4 s). A planner is built once per task shape; a slope
 is a solve-time parameter, a distance a start position.
 """
 
@@ -78,7 +82,7 @@ class CapabilityOptions:
         Halvings of each bracket.
     """
 
-    horizons: tuple[float, ...] = (2.0, 4.0, 6.0)
+    horizons: tuple[float, ...] = (2.0, 3.0, 4.0)
     speeds: tuple[float, ...] = (0.2, 0.4)
     turn_speed: float = 0.3
     hold_horizon: float = 4.0
