@@ -265,6 +265,28 @@ class Plan:
     def success(self) -> bool:
         return self.result.success
 
+    def save(self, folder) -> list:
+        """Write ``plan.json`` and ``plan.npz`` into ``folder`` (atomically); :meth:`load`
+        reads them back. ``sphererobot plan`` writes the same, plus the figure."""
+        from pathlib import Path
+
+        from sphererobot.io import write_json
+
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        files = [folder / "plan.json", folder / "plan.npz"]
+        write_json(files[0], self.to_json())
+        self.result.save(files[1])
+        return files
+
+    @classmethod
+    def load(cls, path) -> Plan:
+        """A plan written by :meth:`save` or ``sphererobot plan`` (``plan.json`` or its
+        folder; see :func:`ocp.rolling.results_io.load_plan`)."""
+        from .results_io import load_plan
+
+        return load_plan(path)
+
     def to_json(self) -> dict:
         """The fields of ``plan.json``."""
         r = self.result

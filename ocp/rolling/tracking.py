@@ -353,6 +353,14 @@ class TrackingResult:
                 "iterations": self.iterations, "success": self.success,
                 "params": self.params, "plant_params": self.plant_params}
 
+    @classmethod
+    def load(cls, path: str | Path) -> TrackingResult:
+        """A result written by :meth:`save` (``.json`` or ``.npz``; see
+        :func:`ocp.rolling.results_io.load_tracking`)."""
+        from .results_io import load_tracking
+
+        return load_tracking(path)
+
     def save(self, path: str | Path) -> Path:
         """Write ``.json`` (metrics and arrays) or ``.npz`` by the suffix."""
         path = Path(path)
