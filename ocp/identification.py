@@ -172,7 +172,7 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
     step = ca.Function("fit_step", [xs, us, dts, ps], [xf, ca.densify(ca.jacobian(xf, xs)),
                                                        ca.densify(ca.jacobian(xf, ps))])
     step = _compiled(step, compiled).map(K)
-    ys_pred, ws, masks, rows = [], [], {}, {}
+    ys_pred, masks, rows = [], {}, {}
     for m in measurements:
         if m.name not in y:
             raise ValueError(f"no readings for measurement {m.name!r}")

@@ -237,7 +237,8 @@ class OneLineHandler(logging.Handler):
     """Log records as one line each on the current ``sys.stderr``.
 
     Without ``-v``: warnings of every logger, and the compile caches' INFO lines (``ocp.compile``
-    and the C controller's ``ocp.rti_c.build``, which explain a silent stretch of seconds). A warning repeated with the same text template
+    and the C controller's ``ocp.rti_c.build``, which explain a silent stretch of seconds). A
+    warning repeated with the same text template
     (one per failed MPC step) is shown once. Loggers named in ``muted`` are not shown at all
     (a command that reports the same thing in its own result line mutes them).
     """

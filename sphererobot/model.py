@@ -193,7 +193,8 @@ class SphereRobot:
         try:
             return self.state_names.index(name)
         except ValueError:
-            raise ValueError(f"no state {name!r}; states are {', '.join(self.state_names)}") from None
+            raise ValueError(
+                f"no state {name!r}; states are {', '.join(self.state_names)}") from None
 
     @property
     def rail_indices(self) -> list[int]:
@@ -388,7 +389,8 @@ class SphereRobot:
         else:
             raise ValueError(f"rotation must be a 3x3 matrix or a quaternion, got {rot.shape}")
         p = self.params
-        d = self._check_vector("d", d if d is not None else [0.5 * (p.rail_min + p.rail_max)] * 4, 4)
+        mid = [0.5 * (p.rail_min + p.rail_max)] * 4
+        d = self._check_vector("d", d if d is not None else mid, 4)
         self._check_rails(d)
         pos = self._check_vector("position", position, 2)
         w = self._check_vector("omega_body", omega_body, 3)

@@ -117,7 +117,9 @@ class RobotParams:
 
     @classmethod
     def paper(cls) -> RobotParams:
-        """The seed paper's normalised values (Sec. 3) as the physics notes fix them (docs/physics.md).
+        """The seed paper's normalised values (Sec. 3) as the physics notes fix them.
+
+        (docs/physics.md, section 1.)
 
         ``M = 1``, ``m = 0.25``, ``R = 1``, homogeneous shell, no damping, ``g = 9.81``,
         pulley radius 1 (torque equals cable force), rail range ``[0, R]`` (point masses; the

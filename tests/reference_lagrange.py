@@ -2,7 +2,8 @@
 
 Lagrange's equations in the nine generalised coordinates of eq. (7),
 ``q = [phi, theta, psi, x, y, d1, d2, d3, d4]``, with the two rolling constraints (eqs. 24-25)
-kept as constraints with multipliers, as the paper does, corrected by the project's physics notes (docs/physics.md):
+kept as constraints with multipliers, as the paper does, corrected by the project's physics
+notes (docs/physics.md):
 
 - ``p_i = (x, y, 0) + R_WB d_i u_i`` with ``R_WB = Rz(phi) Rx(theta) Rz(psi)`` (items 1, eq. 6),
 - ``K = 1/2 M (xdot^2 + ydot^2) + 1/2 w_B^T I_s w_B + sum 1/2 m |p_i dot|^2`` (item 2: ``m``),

@@ -19,6 +19,7 @@ from .references import (
 # The robot's compiled code is cached under ~/.cache/sphererobot (or $SPHEREROBOT_CACHE).
 set_cache_app("sphererobot")
 
-__all__ = ["load_plan", "load_tracking", "PLAN_SOLVERS", "PathReference", "Plan", "Planner", "RollTask", "benchmark_path",
+__all__ = ["PLAN_SOLVERS", "PathReference", "Plan", "Planner", "RollTask", "benchmark_path",
+           "load_plan", "load_tracking",
            "build_planner", "circle", "figure_eight", "from_csv", "line", "polyline", "replay",
            "rest_state"]

@@ -206,7 +206,6 @@ def capability(params: RobotParams, options: CapabilityOptions | None = None) ->
     base = _task(params, o.hold_horizon, o.intervals, target=(0.0, 0.0))
     rails = _rail_bounds(params, base)
     bound = holding_slope(params, rails)
-    ix, iy = robot.index("x"), robot.index("y")
 
     def start_at(position):
         return rest_state(robot, position, rail_range=rails)

@@ -601,7 +601,8 @@ def infeasibility_message(robot: SphereRobot, task: RollTask, x0: np.ndarray,
     via = f" along the path through {len(task.waypoints)} waypoint(s)" if task.waypoints \
         else ""
     text = (f"{head}. The target ({task.end_point[0]:g}, {task.end_point[1]:g}) m is "
-            f"{dist:.3g} m away{via}; the centre of mass can shift at most {delta / p.radius:.3f} R from "
+            f"{dist:.3g} m away{via}; the centre of mass can shift at most "
+            f"{delta / p.radius:.3f} R from "
             f"the centre, which caps the acceleration near {a_max:.3g} m/s^2"
             + (f" on the {floor.slope_deg:g} deg slope (holding against it takes "
                f"{p.radius * math.sin(math.radians(floor.slope_deg)) / delta:.0%} of the "
