@@ -11,7 +11,6 @@ import argparse
 import logging
 import math
 import sys
-from pathlib import Path
 
 from sphererobot.cli import (
     LIMITS,
@@ -116,15 +115,9 @@ def add_mpc(sub) -> None:
 
 
 def _reference(args):
-    from .rolling import references as refs
+    from .rolling.references import named_path
 
-    if args.path == "line":
-        return refs.line(length=args.speed * args.duration + 1.0, speed=args.speed)
-    if args.path == "circle":
-        return refs.circle(args.radius, speed=args.speed)
-    if args.path == "figure8":
-        return refs.figure_eight(args.radius, speed=args.speed)
-    return refs.from_csv(Path(args.path), speed=args.speed)
+    return named_path(args.path, radius=args.radius, speed=args.speed, duration=args.duration)
 
 
 def _check_run(args) -> None:

@@ -157,7 +157,8 @@ def _from_npz(path: Path) -> Trajectory:
                       kind="simulation", source=path)
 
 
-def _from_json(path: Path) -> Trajectory:
+def read_json_object(path: Path) -> dict:
+    """A result file's JSON object; a ValueError naming the file where it is not one."""
     try:
         data = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError) as exc:
@@ -166,6 +167,11 @@ def _from_json(path: Path) -> Trajectory:
         raise ValueError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path}: not a result (the JSON is not an object)")  # noqa: TRY004
+    return data
+
+
+def _from_json(path: Path) -> Trajectory:
+    data = read_json_object(path)
     missing = [k for k in ("t", "x", "state_names", "params") if k not in data]
     if missing:
         raise ValueError(f"{path}: not a plan or closed-loop result; lacks {', '.join(missing)}")

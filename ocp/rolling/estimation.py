@@ -35,7 +35,6 @@ from sphererobot.plant import Plant
 from sphererobot.sensors import Reading, SensorSpec, Sensors, specific_force
 from sphererobot.simulation import check_start
 
-from ..closed_loop import Progress, run_loop
 from ..estimation import (
     EstimationModel,
     ExtendedKalmanFilter,
@@ -45,7 +44,7 @@ from ..estimation import (
 )
 from .planning import rest_state
 from .references import PathReference
-from .tracking import Tracker, TrackingResult
+from .tracking import Tracker, TrackingResult, run_tracking_loop
 
 __all__ = ["ESTIMATORS", "EstimatedTrackingResult", "EstimatorTuning", "RobotEstimator",
            "build_robot_estimator", "estimation_errors", "track_estimated"]
@@ -395,8 +394,6 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
     if x0 is None:
         x0 = rest_state(robot, rail_range=rails, params=predictor_params)
     x0 = check_start(robot, x0)
-    theta = robot.parameter_vector(predictor_params)
-    bounds = tracker.bounds(predictor_params)
     filt = est_model.make("ekf" if estimator == "truth" else estimator, x0)
     tl = spec.torque_limit if spec.torque_limit is not None else predictor_params.torque_limit
     steps = int(round(duration / spec.dt))
@@ -435,22 +432,9 @@ def track_estimated(tracker: Tracker, reference: PathReference, *, duration: flo
         stds.append(math.sqrt(max(cov[3, 3] + cov[4, 4], 0.0)))
         return xa[:17]
 
-    def control(k, t, y):
-        return tracker.controller.step(y, tracker.refs(reference, t), params=theta,
-                                       bounds=bounds)
-
-    if not tracker.lock.acquire(blocking=False):
-        raise RuntimeError("this tracker is running in another thread; a tracker keeps its "
-                           "iterate between steps, so build (or unpickle) one per thread")
-    try:
-        tracker.controller.reset()
-        tracker.warm_up(x0, reference, params=predictor_params)
-        bar = Progress(steps, f"MPC {reference.name} ({estimator})", enabled=progress)
-        loop = run_loop(x0=x0, steps=steps, dt=spec.dt, control=control, plant=plant_step,
-                        measure=measure, saturate=lambda u: np.clip(u, -tl, tl),
-                        progress=bar)
-    finally:
-        tracker.lock.release()
+    loop = run_tracking_loop(tracker, reference, predictor_params=predictor_params, x0=x0,
+                             steps=steps, plant_step=plant_step, measure=measure,
+                             label=f"MPC {reference.name} ({estimator})", progress=progress)
     K = loop.u.shape[0]
     x_est = np.array(estimates[:K]).reshape(K, NX)
     tracking = TrackingResult(

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["PathReference", "benchmark_path", "circle", "figure_eight", "from_csv", "line",
-           "polyline"]
+           "named_path", "polyline"]
 
 
 #: Largest distance of a path point from the origin [m]: beyond it the arc length loses the
@@ -206,3 +206,19 @@ def from_csv(path: str | Path, *, speed: float = 0.4, ramp: float = 1.0) -> Path
     if len(rows) < 2:
         raise ValueError(f"{path.name} holds {len(rows)} waypoints; at least 2 are needed")
     return polyline(rows, speed=speed, ramp=ramp, name=path.stem)
+
+
+def named_path(path: str, *, radius: float, speed: float, duration: float) -> PathReference:
+    """A scenario's reference: ``"line"``, ``"circle"``, ``"figure8"`` or a CSV file of
+    waypoints (what ``sphererobot mpc --path`` and ``sweep mc --path`` take).
+
+    A line is long enough for ``duration`` seconds at ``speed`` (plus 1 m); a circle has
+    ``radius``; a figure-eight has ``radius`` as its half-width.
+    """
+    if path == "line":
+        return line(length=speed * duration + 1.0, speed=speed)
+    if path == "circle":
+        return circle(radius, speed=speed)
+    if path == "figure8":
+        return figure_eight(radius, speed=speed)
+    return from_csv(Path(path), speed=speed)

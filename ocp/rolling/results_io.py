@@ -22,6 +22,7 @@ import numpy as np
 
 from sphererobot import RobotParams
 from sphererobot.floor import Floor
+from sphererobot.results import read_json_object
 
 from ..result import OcpResult
 from .planning import Plan, RollTask
@@ -30,16 +31,7 @@ from .tracking import TrackingResult
 __all__ = ["load_plan", "load_tracking", "plan_from_json", "tracking_from_json"]
 
 
-def _read_json(path: Path) -> dict:
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: cannot be read ({exc})") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{path}: not a result (the JSON is not an object)")  # noqa: TRY004
-    return data
+_read_json = read_json_object  # the one reader of a result's JSON (sphererobot.results)
 
 
 def _require(data: dict, keys, what: str, where: str) -> None:

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, ClassVar, Literal
 
 import numpy as np
@@ -223,15 +222,10 @@ class McScenario:
 
     def reference(self) -> PathReference:
         """The reference path."""
-        from . import references as refs
+        from .references import named_path
 
-        if self.path == "line":
-            return refs.line(length=self.speed * self.duration + 1.0, speed=self.speed)
-        if self.path == "circle":
-            return refs.circle(self.radius, speed=self.speed)
-        if self.path == "figure8":
-            return refs.figure_eight(self.radius, speed=self.speed)
-        return refs.from_csv(Path(self.path), speed=self.speed)
+        return named_path(self.path, radius=self.radius, speed=self.speed,
+                          duration=self.duration)
 
     def plant_centre(self) -> RobotParams:
         """The plant's parameters before the random errors."""

@@ -39,7 +39,8 @@ from .references import PathReference
 from .terrain import Obstacle, as_obstacles
 
 __all__ = ["Tracker", "TrackingResult", "TrackingSpec", "build_tracker",
-           "mismatched", "track", "tracking_metrics", "tracking_residuals"]
+           "mismatched", "run_tracking_loop", "track", "tracking_metrics",
+           "tracking_residuals"]
 
 log = logging.getLogger(__name__)
 
@@ -378,6 +379,39 @@ class TrackingResult:
         return path
 
 
+def run_tracking_loop(tracker: Tracker, reference: PathReference, *,
+                      predictor_params: RobotParams, x0: np.ndarray, steps: int, plant_step,
+                      measure, label: str, progress: bool | None = None):
+    """The tracker's closed loop over ``steps`` periods, the one run of it at a time.
+
+    Holds :attr:`Tracker.lock` for the run (refusing a tracker another thread runs), resets
+    and warms the controller up at ``x0``, then steps it with the predictor's parameters and
+    bounds and saturates at its torque limit; ``plant_step`` and ``measure`` as for
+    :func:`ocp.closed_loop.run_loop`. Returns the :class:`~ocp.closed_loop.LoopLog`.
+    """
+    spec = tracker.spec
+    theta = tracker.robot.parameter_vector(predictor_params)
+    bounds = tracker.bounds(predictor_params)
+    tl = spec.torque_limit if spec.torque_limit is not None else predictor_params.torque_limit
+
+    def control(k, t, y):
+        return tracker.controller.step(y, tracker.refs(reference, t), params=theta,
+                                       bounds=bounds)
+
+    if not tracker.lock.acquire(blocking=False):
+        raise RuntimeError("this tracker is running in another thread; a tracker keeps its "
+                           "iterate between steps, so build (or unpickle) one per thread")
+    try:
+        tracker.controller.reset()
+        tracker.warm_up(x0, reference, params=predictor_params)
+        bar = Progress(steps, label, enabled=progress)
+        return run_loop(x0=x0, steps=steps, dt=spec.dt, control=control, plant=plant_step,
+                        measure=measure, saturate=lambda u: np.clip(u, -tl, tl),
+                        progress=bar)
+    finally:
+        tracker.lock.release()
+
+
 def tracking_metrics(error: np.ndarray, step_time: np.ndarray, failures: int) -> dict:
     """RMS and largest tracking error [m], controller time percentiles [s], failures."""
     st = step_time if np.size(step_time) else np.zeros(1)
@@ -440,8 +474,6 @@ def track(tracker: Tracker, reference: PathReference, *, duration: float,
     if x0 is None:
         x0 = rest_state(robot, rail_range=rails, params=predictor_params)
     x0 = check_start(robot, x0)
-    theta = robot.parameter_vector(predictor_params)
-    bounds = tracker.bounds(predictor_params)
     rng = np.random.default_rng(seed)
     noisy = [robot.index("x"), robot.index("y"), *robot.rail_indices]
     tl = spec.torque_limit if spec.torque_limit is not None else predictor_params.torque_limit
@@ -453,28 +485,15 @@ def track(tracker: Tracker, reference: PathReference, *, duration: float,
             y[noisy] += rng.normal(0.0, noise, len(noisy))
         return y
 
-    def control(k, t, y):
-        return tracker.controller.step(y, tracker.refs(reference, t), params=theta,
-                                       bounds=bounds)
-
     def plant_step(x, u, t, dt):
         force = (0.0, 0.0)
         if push is not None and push[0] <= t < push[0] + push_duration:
             force = (push[1], push[2])
         return plant.step(x, u, dt, force)
 
-    if not tracker.lock.acquire(blocking=False):
-        raise RuntimeError("this tracker is running in another thread; a tracker keeps its "
-                           "iterate between steps, so build (or unpickle) one per thread")
-    try:
-        tracker.controller.reset()
-        tracker.warm_up(x0, reference, params=predictor_params)
-        bar = Progress(steps, f"MPC {reference.name}", enabled=progress)
-        loop = run_loop(x0=x0, steps=steps, dt=spec.dt, control=control, plant=plant_step,
-                        measure=measure, saturate=lambda u: np.clip(u, -tl, tl),
-                        progress=bar)
-    finally:
-        tracker.lock.release()
+    loop = run_tracking_loop(tracker, reference, predictor_params=predictor_params, x0=x0,
+                             steps=steps, plant_step=plant_step, measure=measure,
+                             label=f"MPC {reference.name}", progress=progress)
     ix, iy = robot.index("x"), robot.index("y")
     return TrackingResult(
         t=loop.t, x=loop.x, position=loop.x[:, [ix, iy]], reference=reference.position(loop.t),
