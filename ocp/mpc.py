@@ -174,6 +174,7 @@ class MpcController:
                             qp_opts)
         lbg, ubg = ca.MX.sym("lbg", tr.ng), ca.MX.sym("ubg", tr.ng)
         lbw, ubw = ca.MX.sym("lbw", tr.nw), ca.MX.sym("ubw", tr.nw)
+        self._last_bounds = None  # (the mapping, its DM vectors)
         self._default_bounds = tuple(ca.DM(getattr(tr, k)) for k in ("lbw", "ubw", "lbg",
                                                                      "ubg"))
         # The linearisation is one Function call; the QP is called from Python so that its
@@ -185,19 +186,14 @@ class MpcController:
                            ["h", "g", "a", "lba", "uba", "lbx", "ubx"])
 
     def _bounds(self, bounds) -> tuple:
-        """The QP's bound vectors: the transcription's, or those of ``bounds``."""
+        """The QP's bound vectors: the transcription's, or those of ``bounds``; converted once
+        for a run that passes the same mapping at every step, not at each step."""
         if bounds is None:
             return self._default_bounds
-        tr = self.transcription
-        out = list(self._default_bounds)
-        for j, key in enumerate(("lbw", "ubw", "lbg", "ubg")):
-            if key in bounds:
-                arr = np.asarray(bounds[key], dtype=float).ravel()
-                n = tr.nw if key.endswith("w") else tr.ng
-                if arr.shape != (n,):
-                    raise ValueError(f"bounds[{key!r}] must have {n} entries, got {arr.size}")
-                out[j] = ca.DM(arr)
-        return tuple(out)
+        if self._last_bounds is None or self._last_bounds[0] is not bounds:
+            dm = tuple(ca.DM(v) for v in self.transcription.bound_vectors(bounds))
+            self._last_bounds = (bounds, dm)
+        return self._last_bounds[1]
 
     # -- run ----------------------------------------------------------------------------------
     def reset(self, guess: OcpResult | np.ndarray | None = None) -> None:

@@ -184,17 +184,8 @@ class Solver:
         p = tr.parameters(x0, refs, params)
         box = dict(self._bounds)
         if bounds is not None:
-            for key, name in (("lbw", "lbx"), ("ubw", "ubx"), ("lbg", "lbg"), ("ubg", "ubg")):
-                if key in bounds:
-                    arr = np.asarray(bounds[key], dtype=float).ravel()
-                    n = tr.nw if key.endswith("w") else tr.ng
-                    if arr.shape != (n,):
-                        raise ValueError(f"bounds[{key!r}] must have {n} entries, got "
-                                         f"{arr.size}")
-                    box[name] = ca.DM(arr)
-            unknown = set(bounds) - {"lbw", "ubw", "lbg", "ubg"}
-            if unknown:
-                raise ValueError(f"unknown bounds {sorted(unknown)}; allowed: lbw, ubw, lbg, ubg")
+            lbw, ubw, lbg, ubg = tr.bound_vectors(bounds)
+            box = {"lbx": ca.DM(lbw), "ubx": ca.DM(ubw), "lbg": ca.DM(lbg), "ubg": ca.DM(ubg)}
         lam = None
         if warm_start is not None:
             if not isinstance(warm_start, OcpResult):

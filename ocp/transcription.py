@@ -240,6 +240,22 @@ class Transcription:
                            ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
 
     # --- packing ---
+    def bound_vectors(self, bounds=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(lbw, ubw, lbg, ubg)``: the transcription's, with those of ``bounds`` (a mapping
+        with any of these keys, e.g. from :meth:`bounds`) in their place, checked."""
+        out = {k: getattr(self, k) for k in ("lbw", "ubw", "lbg", "ubg")}
+        if bounds is not None:
+            unknown = set(bounds) - set(out)
+            if unknown:
+                raise ValueError(f"unknown bounds {sorted(unknown)}; allowed: lbw, ubw, lbg, ubg")
+            for key in bounds:
+                arr = np.asarray(bounds[key], dtype=float).ravel()
+                n = self.nw if key.endswith("w") else self.ng
+                if arr.shape != (n,):
+                    raise ValueError(f"bounds[{key!r}] must have {n} entries, got {arr.size}")
+                out[key] = arr
+        return out["lbw"], out["ubw"], out["lbg"], out["ubg"]
+
     def model_parameters(self, theta=None) -> np.ndarray:
         """The model parameters checked: ``theta`` or the model's ``p_default``."""
         pr = self.problem
