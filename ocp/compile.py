@@ -9,7 +9,8 @@ The cache is shared by every process of the user, so it is built to survive them
 
 - Key. A library is named ``<name>_<key>.so`` where the key hashes the generated C source, the
   compiler's resolved path and version (first line of ``cc --version``), the flags, the
-  machine (``platform.machine()``) and the CasADi version; any change gives a new library.
+  machine (``platform.machine()``), the CasADi version and, for code built with
+  ``-march=native``, the processor's model and features; any change gives a new library.
 - Builds. The C file is written to a private temporary folder and the library is compiled to
   a uniquely named temporary file, then renamed into place; a per-key lock
   (``<name>_<key>.lock``, ``fcntl.flock``) lets one process compile while the others wait and
@@ -47,7 +48,7 @@ import subprocess
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -157,8 +158,8 @@ def reset_compile_stats() -> None:
 
 
 def compile_function(fn: ca.Function, *, jacobian: bool | ca.Function = True,
-                     flags: tuple[str, ...] = DEFAULT_FLAGS,
-                     require: bool = False) -> ca.Function:
+                     flags: tuple[str, ...] = DEFAULT_FLAGS, require: bool = False,
+                     source: str | Sequence[str] | None = None) -> ca.Function:
     """A compiled copy of ``fn`` (and of its Jacobian, which CasADi then uses for AD).
 
     Parameters
@@ -174,6 +175,12 @@ def compile_function(fn: ca.Function, *, jacobian: bool | ca.Function = True,
     require : bool
         Raise :class:`CompileError` instead of falling back to the interpreted ``fn`` (also
         set by ``SPHEREROBOT_REQUIRE_COMPILED=1``).
+    source : str or sequence of str, optional
+        The C of a CasADi external Function with ``fn``'s name and signature, compiled instead
+        of the code CasADi generates for ``fn`` (``jacobian`` is then not used); ``fn`` is
+        what runs on a fallback (e.g. :func:`ocp.simd.mapped_source`). Several translation
+        units are compiled side by side (one per core) into object files, each cached under
+        its own key so that a part shared by several libraries is compiled once, then linked.
 
     Returns
     -------
@@ -187,6 +194,9 @@ def compile_function(fn: ca.Function, *, jacobian: bool | ca.Function = True,
         raise ValueError(f"jacobian must be a bool or a casadi.Function, not {jacobian!r}")
     if isinstance(flags, str) or not all(isinstance(f, str) for f in flags):
         raise ValueError(f"flags must be a tuple of str, not {flags!r}")
+    parts = [source] if isinstance(source, str) else None if source is None else list(source)
+    if parts is not None and (not parts or not all(isinstance(t, str) for t in parts)):
+        raise ValueError(f"source must be C text or a sequence of C texts, not {source!r:.80}")
     flags = tuple(flags)
     require = require or _env_flag("REQUIRE_COMPILED")
     name = fn.name()
@@ -195,17 +205,21 @@ def compile_function(fn: ca.Function, *, jacobian: bool | ca.Function = True,
         return _fall_back(fn, "no C compiler found (set CC, or install gcc, cc or clang)",
                           require, once="no-compiler")
     with _private_dir("build") as tmp:
-        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-        gen.add(fn)
-        if isinstance(jacobian, ca.Function):
-            gen.add(jacobian)
-        elif jacobian:
-            gen.add(fn.jacobian())
-        gen.generate(str(tmp) + os.sep)
-        source = tmp / f"{name}.c"
-        key = hashlib.sha256("\0".join(
-            [source.read_text(), cc.path, cc.version, *flags, platform.machine(),
-             ca.__version__]).encode()).hexdigest()[:20]
+        if parts is None:
+            gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+            gen.add(fn)
+            if isinstance(jacobian, ca.Function):
+                gen.add(jacobian)
+            elif jacobian:
+                gen.add(fn.jacobian())
+            gen.generate(str(tmp) + os.sep)
+            parts = [(tmp / f"{name}.c").read_text()]
+        sources = []
+        for i, text in enumerate(parts):
+            sources.append(tmp / (f"{name}.c" if len(parts) == 1 else f"{name}_{i}.c"))
+            sources[-1].write_text(text)
+        tag = _tag(cc, flags)
+        key = hashlib.sha256("\0".join([*parts, tag]).encode()).hexdigest()[:20]
         entry = _Entry(folder=cache_dir(), stem=f"{name}_{key}")
         # Without the lock: a finished library is never modified, only replaced by rename.
         ext, _ = _load_verified(entry, fn)
@@ -214,11 +228,19 @@ def compile_function(fn: ca.Function, *, jacobian: bool | ca.Function = True,
             return ext
         entry = _Entry(folder=_writable(entry.folder), stem=entry.stem)
         with _locked(entry, name):
-            return _build_or_load(fn, entry, cc, flags, source, require)
+            return _build_or_load(fn, entry, cc, flags, sources, require)
+
+
+def _tag(cc: _Compiler, flags: tuple[str, ...]) -> str:
+    """What, besides the source, decides the machine code: compiler, flags, machine, CasADi;
+    for ``-march=native`` the processor too (a cache shared with another host must not hand
+    it instructions its CPU lacks)."""
+    cpu = [_cpu_identity()] if any("native" in f for f in flags) else []
+    return "\0".join([cc.path, cc.version, *flags, platform.machine(), ca.__version__, *cpu])
 
 
 def _build_or_load(fn: ca.Function, entry: _Entry, cc: _Compiler, flags: tuple[str, ...],
-                   source: Path, require: bool) -> ca.Function:
+                   sources: list[Path], require: bool) -> ca.Function:
     """Under the key's lock: load what another process built, or build it."""
     name = fn.name()
     ext, damage = _load_verified(entry, fn)
@@ -236,13 +258,16 @@ def _build_or_load(fn: ca.Function, entry: _Entry, cc: _Compiler, flags: tuple[s
         _count("rebuilt")
     _clean_leftovers(entry.folder)
     log.info("compiling %s (%d kB of C; once, cached in %s)", name,
-             source.stat().st_size // 1000, entry.folder)
+             sum(p.stat().st_size for p in sources) // 1000, entry.folder)
     start = time.perf_counter()
     partial = _temp_name(entry.lib)
     try:
-        run = subprocess.run([*cc.command, "-shared", "-fPIC", *flags, str(source),
-                              "-o", str(partial)], capture_output=True, text=True,
-                             errors="replace", check=False)
+        if len(sources) == 1:
+            run = subprocess.run([*cc.command, "-shared", "-fPIC", *flags, str(sources[0]),
+                                  "-o", str(partial)], capture_output=True, text=True,
+                                 errors="replace", check=False)
+        else:
+            run = _compile_and_link(cc, flags, sources, entry.folder, partial)
         error = None if run.returncode == 0 else \
             (run.stderr.strip() or run.stdout.strip() or f"exit status {run.returncode}")
         if error is None:
@@ -268,6 +293,53 @@ def _build_or_load(fn: ca.Function, entry: _Entry, cc: _Compiler, flags: tuple[s
     log.info("compiled %s in %.1f s", name, time.perf_counter() - start)
     _count("compiled")
     return ext
+
+
+def _compile_and_link(cc: _Compiler, flags: tuple[str, ...], sources: list[Path],
+                      folder: Path, out: Path) -> subprocess.CompletedProcess:
+    """Object files of ``sources`` (cached in ``folder`` under the key of each source; the
+    missing ones compiled side by side, at most one per core), linked into ``out``. The
+    first failing command's result, or the link's."""
+    tag = _tag(cc, flags)
+    objects, todo = [], []
+    for src in sources:
+        key = hashlib.sha256("\0".join([src.read_text(), tag]).encode()).hexdigest()[:20]
+        obj = _Entry(folder=folder, stem=f"part_{key}")
+        path = obj.lib.with_suffix(".o")
+        objects.append(path)
+        if not _object_trusted(path):
+            todo.append((src, path))
+    width = max(1, min(len(todo), os.cpu_count() or 1))
+    for first in range(0, len(todo), width):
+        batch = []
+        for src, path in todo[first:first + width]:
+            temp = _temp_name(path)
+            batch.append((temp, path, subprocess.Popen(
+                [*cc.command, "-c", "-fPIC", *flags, str(src), "-o", str(temp)],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, errors="replace")))
+        failed = None
+        for temp, path, proc in batch:
+            stdout, stderr = proc.communicate()
+            if proc.returncode != 0 and failed is None:
+                failed = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
+            if proc.returncode == 0:
+                digest = _sha256(temp, sync=True)
+                temp.replace(path)
+                _write_atomic(Path(f"{path}.sha256"), f"{digest}  {path.name}\n")
+            temp.unlink(missing_ok=True)
+        if failed is not None:
+            return failed
+    return subprocess.run([*cc.command, "-shared", *map(str, objects), "-o", str(out), "-lm"],
+                          capture_output=True, text=True, errors="replace", check=False)
+
+
+def _object_trusted(path: Path) -> bool:
+    """An object file whose recorded SHA-256 matches."""
+    try:
+        return path.is_file() and \
+            Path(f"{path}.sha256").read_text().split()[0] == _sha256(path)
+    except (OSError, IndexError):
+        return False
 
 
 def _load_verified(entry: _Entry, fn: ca.Function) -> tuple[ca.Function | None, str | None]:
@@ -337,6 +409,22 @@ def _find_compiler() -> _Compiler | None:
             _compilers[command] = cc
         return cc
     return None
+
+
+def _cpu_identity() -> str:
+    """The processor's model and feature flags (``/proc/cpuinfo``), else ``platform``'s."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text(errors="replace").splitlines()
+    except OSError:
+        lines = []
+    wanted = ("model name", "flags", "Features", "CPU part")
+    seen = {}
+    for line in lines:
+        head, _, value = line.partition(":")
+        head = head.strip()
+        if head in wanted and head not in seen:
+            seen[head] = value.strip()
+    return "; ".join(f"{k}={v}" for k, v in sorted(seen.items())) or platform.processor()
 
 
 def _writable(folder: Path) -> Path:

@@ -31,7 +31,7 @@ import numpy as np
 
 from ..compile import cache_dir
 from .model import ModelFunctions
-from .simd import LANES, PRELUDE, simd_source, work_size
+from ..simd import LANES, PRELUDE, simd_source, work_size
 
 __all__ = ["CSources", "build_library", "c_sources"]
 
@@ -62,7 +62,7 @@ def _c_double(v: float) -> str:
 def c_sources(mf: ModelFunctions, *, qp_tol: float, qp_iter_max: int, simd: bool = True,
               extra: tuple[ca.Function, ...] = ()) -> CSources:
     """Generate the model C (with ``extra`` Functions after the driver's), the solver C and,
-    with ``simd``, the stage linearisation on :data:`~ocp.rti_c.simd.LANES` stages at once
+    with ``simd``, the stage linearisation on :data:`~ocp.simd.LANES` stages at once
     (which then replaces CasADi's scalar ``rti_stage_lin``)."""
     scalar = mf.functions if not simd else mf.functions[1:]
     with tempfile.TemporaryDirectory() as tmp:

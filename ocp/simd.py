@@ -1,0 +1,255 @@
+"""C for an SX Function evaluated on several stages at once, in GCC vector types.
+
+CasADi writes one scalar C statement per SX instruction. The stage linearisation is the same
+75-85 k instructions at each of the N stages, so the same statements on ``double`` vectors of
+``LANES`` stages (``__attribute__((vector_size))``, GCC and clang) do four stages for about
+the price of one. Only the operations the model parts use are translated; another one raises
+ValueError, and the caller falls back to CasADi's scalar code.
+
+Two users: the condensed real-time iteration (:mod:`ocp.rti_c`) calls :func:`simd_source`'s
+function from its own C, and :func:`mapped_source` wraps it as a CasADi external Function
+evaluated on N stages (the planner's NLP Jacobian, :mod:`ocp.transcription`).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+__all__ = ["LANES", "PRELUDE", "mapped_reference", "mapped_source", "simd_source",
+           "simd_units", "work_size"]
+
+LANES = 4
+
+_BINARY = {ca.OP_ADD: "+", ca.OP_SUB: "-", ca.OP_MUL: "*", ca.OP_DIV: "/"}
+# Per-lane calls of the C library (the rare operations of the model parts).
+_UNARY_FN = {ca.OP_SQRT: "sqrt", ca.OP_SIN: "sin", ca.OP_COS: "cos", ca.OP_TAN: "tan",
+             ca.OP_ASIN: "asin", ca.OP_ACOS: "acos", ca.OP_ATAN: "atan", ca.OP_EXP: "exp",
+             ca.OP_LOG: "log", ca.OP_FABS: "fabs", ca.OP_TANH: "tanh", ca.OP_FLOOR: "floor",
+             ca.OP_CEIL: "ceil"}
+_BINARY_FN = {ca.OP_POW: "pow", ca.OP_CONSTPOW: "pow", ca.OP_FMIN: "fmin", ca.OP_FMAX: "fmax",
+              ca.OP_ATAN2: "atan2", ca.OP_LT: "rti_lt", ca.OP_LE: "rti_le", ca.OP_EQ: "rti_eq",
+              ca.OP_NE: "rti_ne", ca.OP_IF_ELSE_ZERO: "rti_if_else_zero"}
+
+
+def simd_source(fn: ca.Function, name: str, chunk: int = 4000) -> str:
+    """``static void name(const rti_v** arg, rti_v** res, rti_v* w)``: ``fn`` on ``LANES``
+    lanes, with ``w`` a work array of :func:`work_size` vectors.
+
+    ``arg[i][j]`` holds non-zero j of input i for every lane; outputs likewise (dense
+    outputs are all written). Needs :data:`PRELUDE` before. The statements are split into
+    functions of ``chunk`` instructions: GCC's time grows faster than linearly with the size
+    of a function (one function of 79 k statements took 79 s at -O1).
+    """
+    if not fn.is_a("SXFunction"):
+        raise ValueError(f"{fn.name()} is not an SX Function")
+    parts, body = [], []
+
+    def close():
+        k = len(parts)
+        parts.append(f"static void {name}_{k}(const rti_v** arg, rti_v** res, "
+                     f"rti_v* restrict w) {{\n" + "\n".join(body) + "\n}\n")
+        body.clear()
+
+    for k in range(fn.n_instructions()):
+        body.append(_statement(fn, k))
+        if len(body) >= chunk:
+            close()
+    if body or not parts:
+        close()
+    calls = "\n".join(f"  {name}_{k}(arg, res, w);" for k in range(len(parts)))
+    return "".join(parts) + (f"static void {name}(const rti_v** arg, rti_v** res, "
+                             f"rti_v* w) {{\n{calls}\n}}\n")
+
+
+def work_size(fn: ca.Function) -> int:
+    """Vectors of work the generated function needs."""
+    return max(int(fn.sz_w()), 1)
+
+
+def _statement(fn: ca.Function, k: int) -> str:
+    op = fn.instruction_id(k)
+    o = fn.instruction_output(k)
+    i = fn.instruction_input(k)
+    if op == ca.OP_INPUT:
+        return f"  w[{o[0]}] = arg[{i[0]}][{i[1]}];"
+    if op == ca.OP_OUTPUT:
+        return f"  res[{o[0]}][{o[1]}] = w[{i[0]}];"
+    if op == ca.OP_CONST:
+        return f"  w[{o[0]}] = RTI_V({float(fn.instruction_constant(k))!r});"
+    if op in _BINARY:
+        return f"  w[{o[0]}] = w[{i[0]}] {_BINARY[op]} w[{i[1]}];"
+    if op == ca.OP_SQ:
+        return f"  w[{o[0]}] = w[{i[0]}] * w[{i[0]}];"
+    if op == ca.OP_TWICE:
+        return f"  w[{o[0]}] = w[{i[0]}] + w[{i[0]}];"
+    if op == ca.OP_INV:
+        return f"  w[{o[0]}] = RTI_V(1.0) / w[{i[0]}];"
+    if op == ca.OP_NEG:
+        return f"  w[{o[0]}] = -w[{i[0]}];"
+    if op == ca.OP_ASSIGN:
+        return f"  w[{o[0]}] = w[{i[0]}];"
+    if op in _UNARY_FN:
+        return f"  w[{o[0]}] = rti_v_{_UNARY_FN[op]}(w[{i[0]}]);"
+    if op in _BINARY_FN:
+        return f"  w[{o[0]}] = rti_v_{_BINARY_FN[op]}(w[{i[0]}], w[{i[1]}]);"
+    raise ValueError(f"{fn.name()}: SX operation {op} has no vector translation")
+
+
+def _prelude() -> str:
+    lines = [f"typedef double rti_v __attribute__((vector_size({8 * LANES})));",
+             f"#define RTI_LANES {LANES}",
+             "#define RTI_V(c) ((rti_v){" + ", ".join(["(c)"] * LANES) + "})",
+             "static inline double rti_lt(double a, double b) { return a < b; }",
+             "static inline double rti_le(double a, double b) { return a <= b; }",
+             "static inline double rti_eq(double a, double b) { return a == b; }",
+             "static inline double rti_ne(double a, double b) { return a != b; }",
+             "static inline double rti_if_else_zero(double a, double b) { return a ? b : 0; }"]
+    for f in sorted(set(_UNARY_FN.values())):
+        lines.append(f"static inline rti_v rti_v_{f}(rti_v a) {{ rti_v r; for (int l = 0; "
+                     f"l < RTI_LANES; ++l) r[l] = {f}(a[l]); return r; }}")
+    for f in sorted(set(_BINARY_FN.values())):
+        lines.append(f"static inline rti_v rti_v_{f}(rti_v a, rti_v b) {{ rti_v r; for (int l "
+                     f"= 0; l < RTI_LANES; ++l) r[l] = {f}(a[l], b[l]); return r; }}")
+    return "\n".join(lines) + "\n"
+
+
+#: Declarations the generated functions need (after math.h).
+PRELUDE = _prelude()
+
+
+def mapped_reference(fn: ca.Function, n: int, shared: tuple[int, ...] = ()) -> ca.Function:
+    """``fn`` on ``n`` stages as CasADi maps it: inputs and outputs side by side, one column
+    block per stage, except the ``shared`` inputs, given once for all stages.
+
+    The signature :func:`mapped_source` implements, and its interpreted stand-in.
+    """
+    ins = [ca.MX.sym(fn.name_in(i), fn.sparsity_in(i)) if i in shared else
+           ca.MX.sym(fn.name_in(i), ca.repmat(fn.sparsity_in(i), 1, n))
+           for i in range(fn.n_in())]
+    outs = fn.map(n)(*ins)
+    outs = outs if isinstance(outs, (list, tuple)) else [outs]
+    return ca.Function(fn.name() + f"_map{n}", ins, list(outs), fn.name_in(), fn.name_out())
+
+
+def mapped_source(fn: ca.Function, n: int, shared: tuple[int, ...] = (),
+                  units: int = 4) -> list[str]:
+    """The C of a CasADi external Function that evaluates the SX Function ``fn`` on ``n``
+    stages, :data:`LANES` stages at a time, with the signature of :func:`mapped_reference`.
+
+    Stage k's inputs are column block k of each input (the ``shared`` inputs are the same
+    for every stage); stage k's output nonzeros are block k of each output's nonzeros. The
+    last group of lanes repeats the last stage where ``n`` is not a multiple of LANES. Every
+    input must be dense. Raises ValueError for an operation without a vector translation.
+
+    Returns ``units`` translation units of the vector code, which do not depend on ``n``
+    (compiled side by side, and once for every horizon length), then the small one of the
+    external's interface for ``n`` stages.
+    """
+    if any(not fn.sparsity_in(i).is_dense() for i in range(fn.n_in())):
+        raise ValueError(f"{fn.name()}: every input must be dense")
+    ref = mapped_reference(fn, n, shared)
+    name = ref.name()
+    sz_in = [fn.nnz_in(i) for i in range(fn.n_in())]
+    nnz_out = [fn.nnz_out(j) for j in range(fn.n_out())]
+    n_vec = sum(sz_in) + sum(nnz_out) + work_size(fn)
+
+    def ints(values) -> str:
+        return "{" + ", ".join(str(int(v)) for v in values) + "}"
+
+    def strings(values) -> str:
+        return "{" + ", ".join(f'"{v}"' for v in values) + "}"
+
+    def switch(kind: str, count: int) -> str:
+        cases = " ".join(f"case {i}: return sp_{kind}{i};" for i in range(count))
+        return f"switch (i) {{ {cases} default: return 0; }}"
+
+    sparsities = [f"static const casadi_int sp_in{i}[] = {ints(ref.sparsity_in(i).compress())};"
+                  for i in range(ref.n_in())]
+    sparsities += [f"static const casadi_int sp_out{j}[] = "
+                   f"{ints(ref.sparsity_out(j).compress())};" for j in range(ref.n_out())]
+    shared_flags = [int(i in shared) for i in range(fn.n_in())]
+    interface = "\n".join([
+        f"/* {name}: {fn.name()} on {n} stages, {LANES} at a time; generated by ocp.simd */",
+        "#include <math.h>", "#include <stdint.h>", "#define casadi_int long long int",
+        PRELUDE, f"{_HIDDEN} void stage_v(const rti_v** arg, rti_v** res, rti_v* w);",
+        *sparsities,
+        f"#define NIN {fn.n_in()}", f"#define NOUT {fn.n_out()}", f"#define NSTAGE {n}",
+        f"static const int sz_in[NIN] = {ints(sz_in)};",
+        f"static const int shared_in[NIN] = {ints(shared_flags)};",
+        f"static const int nnz_out[NOUT] = {ints(nnz_out)};",
+        f"casadi_int {name}_n_in(void) {{ return NIN; }}",
+        f"casadi_int {name}_n_out(void) {{ return NOUT; }}",
+        f"const char* {name}_name_in(casadi_int i) {{ static const char* s[] = "
+        f"{strings(fn.name_in())}; return i >= 0 && i < NIN ? s[i] : 0; }}",
+        f"const char* {name}_name_out(casadi_int i) {{ static const char* s[] = "
+        f"{strings(fn.name_out())}; return i >= 0 && i < NOUT ? s[i] : 0; }}",
+        f"const casadi_int* {name}_sparsity_in(casadi_int i) {{ {switch('in', ref.n_in())} }}",
+        f"const casadi_int* {name}_sparsity_out(casadi_int i) "
+        f"{{ {switch('out', ref.n_out())} }}",
+        f"int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, "
+        "casadi_int* sz_w) {",
+        "  if (sz_arg) *sz_arg = NIN;", "  if (sz_res) *sz_res = NOUT;",
+        "  if (sz_iw) *sz_iw = 0;",
+        f"  if (sz_w) *sz_w = ({n_vec} + 1) * RTI_LANES;  /* + 1: room to align */",
+        "  return 0;", "}",
+        f"int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{",
+        _MAPPED_BODY, "}", ""])
+    return [*simd_units(fn, "stage_v", units), interface]
+
+
+#: Functions shared between the translation units of one library, not exported from it.
+_HIDDEN = '__attribute__((visibility("hidden")))'
+
+
+def simd_units(fn: ca.Function, name: str, units: int = 2, chunk: int = 4000) -> list[str]:
+    """:func:`simd_source`'s function ``name`` (not static: hidden in the library) split into
+    ``units`` translation units of about equal size, each with :data:`PRELUDE`."""
+    if not fn.is_a("SXFunction"):
+        raise ValueError(f"{fn.name()} is not an SX Function")
+    n = fn.n_instructions()
+    chunks = [range(k, min(k + chunk, n)) for k in range(0, max(n, 1), chunk)]
+    proto = "(const rti_v** arg, rti_v** res, rti_v* restrict w)"
+    per_unit = -(-len(chunks) // max(1, units))
+    texts = []
+    for u in range(0, len(chunks), per_unit):
+        body = [f"/* {fn.name()} on vectors, part {len(texts) + 1}; generated by ocp.simd */",
+                "#include <math.h>", PRELUDE]
+        for c in range(u, min(u + per_unit, len(chunks))):
+            lines = "\n".join(_statement(fn, k) for k in chunks[c])
+            body.append(f"{_HIDDEN} void {name}_{c}{proto} {{\n{lines}\n}}")
+        texts.append("\n".join(body) + "\n")
+    calls = "\n".join(f"  {name}_{c}(arg, res, w);" for c in range(len(chunks)))
+    decls = "\n".join(f"{_HIDDEN} void {name}_{c}{proto};" for c in range(len(chunks)))
+    texts[-1] += (f"{decls}\n{_HIDDEN} void {name}(const rti_v** arg, rti_v** res, "
+                  f"rti_v* w) {{\n{calls}\n}}\n")
+    return texts
+
+
+# Packs RTI_LANES stages' inputs into vectors, evaluates, unpacks each stage's outputs. A
+# null input is zero, a null output is not wanted (CasADi's convention).
+_MAPPED_BODY = r"""  (void)iw; (void)mem;
+  rti_v* v = (rti_v*)(((uintptr_t)w + sizeof(rti_v) - 1) & ~(uintptr_t)(sizeof(rti_v) - 1));
+  rti_v* a[NIN];
+  rti_v* r[NOUT];
+  for (int i = 0; i < NIN; ++i) { a[i] = v; v += sz_in[i]; }
+  for (int j = 0; j < NOUT; ++j) { r[j] = v; v += nnz_out[j]; }
+  for (int i = 0; i < NIN; ++i)
+    if (shared_in[i]) for (int e = 0; e < sz_in[i]; ++e) a[i][e] = RTI_V(arg[i] ? arg[i][e] : 0.0);
+  for (int k0 = 0; k0 < NSTAGE; k0 += RTI_LANES) {
+    for (int i = 0; i < NIN; ++i) {
+      if (shared_in[i]) continue;
+      for (int l = 0; l < RTI_LANES; ++l) {
+        int k = k0 + l < NSTAGE ? k0 + l : NSTAGE - 1;
+        for (int e = 0; e < sz_in[i]; ++e) a[i][e][l] = arg[i] ? arg[i][k * sz_in[i] + e] : 0.0;
+      }
+    }
+    stage_v((const rti_v**)a, r, v);
+    for (int j = 0; j < NOUT; ++j) {
+      if (!res[j]) continue;
+      for (int l = 0; l < RTI_LANES && k0 + l < NSTAGE; ++l) {
+        double* out = res[j] + (k0 + l) * nnz_out[j];
+        for (int e = 0; e < nnz_out[j]; ++e) out[e] = r[j][e][l];
+      }
+    }
+  }
+  return 0;"""
