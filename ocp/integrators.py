@@ -10,16 +10,31 @@ The robot's own ``SphereRobot.F`` is the same RK4 (the tests hold the two equal 
 a second time in the model because ``sphererobot`` does not import ``ocp``: the model offers a
 step of its own to any user, while this one is the step of any model, with the inner states
 ``xs`` the transcription bounds and the hand-written Jacobian (:func:`rk4_step_jacobian`) the
-solvers use. :func:`compiled_step` gives that fast step, compiled, for one's own CasADi code.
+solvers use. :func:`compiled_step` gives that fast step, compiled, for one's own CasADi code;
+:func:`mapped_linearisation` the step and its Jacobian on all N stages of a horizon in one
+vectorised call (four stages per vector instruction), which the planner's NLP Jacobian uses.
 """
 
 from __future__ import annotations
 
 from typing import Literal
 
+import logging
+
 import casadi as ca
 
-__all__ = ["compiled_step", "make_step", "rk4_step_jacobian"]
+__all__ = ["compiled_step", "make_step", "mapped_linearisation", "rk4_step_jacobian",
+           "step_linearisation"]
+
+log = logging.getLogger(__name__)
+
+#: Outputs of ``jac_F`` (see :func:`rk4_step_jacobian`) that are not empty: d(xf, xs) by
+#: (x0, u, p); the theta blocks (3 and 7) have no columns.
+JACOBIAN_BLOCKS = (0, 1, 2, 4, 5, 6)
+
+#: Flags of the vectorised linearisation: -march=native gives the vector unit (AVX on x86),
+#: -O1 keeps the compile of 2.5 MB of straight-line C near 20 s.
+SIMD_FLAGS = ("-O1", "-march=native")
 
 IntegratorName = Literal["rk4", "collocation"]
 
@@ -182,3 +197,50 @@ def compiled_step(model, substeps: int = 2) -> ca.Function:
     step = make_step(model.f, model.nx, model.nu, "rk4", substeps, theta_differentiable=False)
     return compile_function(step.expand(),
                             jacobian=rk4_step_jacobian(model.f, model.nx, model.nu, substeps))
+
+
+def step_linearisation(f: ca.Function, nx: int, nu: int, substeps: int = 1) -> ca.Function:
+    """The RK4 step and its Jacobian in one SX Function.
+
+    ``(x0, u, p, theta) -> (xf, xs, *J)`` with ``J`` the non-empty blocks of
+    :func:`rk4_step_jacobian` (:data:`JACOBIAN_BLOCKS`, same sparsity and names), common
+    subexpressions shared between the step and its derivative.
+    """
+    step = make_step(f, nx, nu, "rk4", substeps, theta_differentiable=False).expand()
+    jac = rk4_step_jacobian(f, nx, nu, substeps)
+    ins = [ca.SX.sym(step.name_in(i), step.sparsity_in(i)) for i in range(4)]
+    xf, xs = step(*ins)
+    blocks = jac(*ins, xf, xs)
+    return ca.Function("lin_F", ins, [xf, xs, *(blocks[j] for j in JACOBIAN_BLOCKS)],
+                       step.name_in(), ["xf", "xs", *(jac.name_out(j) for j in JACOBIAN_BLOCKS)],
+                       {"cse": True})
+
+
+def mapped_linearisation(f: ca.Function, nx: int, nu: int, substeps: int,
+                         n: int) -> ca.Function | None:
+    """:func:`step_linearisation` on ``n`` stages, compiled as vector C (:mod:`ocp.simd`).
+
+    ``(X, U, P, theta) -> (XF, XS, *J)``: ``X`` nx x n, ``U`` nu x n, ``P`` 1 x n (each
+    stage's step length), ``theta`` the shared parameters; outputs side by side per stage as
+    ``step_linearisation(...).map(n)`` gives them. About 3x faster than the scalar compiled
+    Jacobian mapped over the stages (0.49 against 1.39 ms for the robot's 40 stages), and the
+    states come with it. ``None`` when the model has an operation without a vector form or the
+    compiler fails (one warning; the caller uses the scalar compiled Jacobian).
+    """
+    from .compile import CompileError, compile_function
+    from .simd import mapped_reference, mapped_source
+
+    lin = step_linearisation(f, nx, nu, substeps)
+    try:
+        source = mapped_source(lin, n, shared=(3,))
+    except ValueError as exc:
+        log.warning("the vectorised linearisation is not available (%s); using the scalar "
+                    "compiled Jacobian", exc)
+        return None
+    try:
+        return compile_function(mapped_reference(lin, n, shared=(3,)), source=source,
+                                flags=SIMD_FLAGS, require=True)
+    except CompileError as exc:
+        log.warning("the vectorised linearisation did not compile (%s); using the scalar "
+                    "compiled Jacobian", str(exc).splitlines()[0])
+        return None

@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from .compile import compile_function
-from .integrators import make_step, rk4_step_jacobian
+from .integrators import JACOBIAN_BLOCKS, make_step, mapped_linearisation, rk4_step_jacobian
 from .problem import Problem
 
 __all__ = ["MultipleShooting", "Transcription", "transcribe"]
@@ -403,8 +403,11 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
         return ca.vertcat(*g_parts)
 
     g = assemble(xa, X, U, R, p, Tk, th, xf, xs)
-    jac_g = _assembled_jacobian(step, w, p, assemble, lay, nu, method.substeps,
-                                nonlinear_xs=bool(n_sub)) if method.compiled else None
+    jac_g = None
+    if method.compiled:
+        lin = mapped_linearisation(m.f, nx, nu, method.substeps, N)
+        jac_g = _assembled_jacobian(step, w, p, assemble, lay, nu, method.substeps,
+                                    nonlinear_xs=bool(n_sub), linearisation=lin)
 
     # Cost: f = 1/2 |res|^2 + f_other.
     f_other = ca.MX(0)
@@ -517,8 +520,9 @@ class _Layout:
         return xa, X, U, R, Tk, dt, theta
 
 
-def _assembled_jacobian(step, w, p, assemble, lay: _Layout, nu: int,
-                        substeps: int, nonlinear_xs: bool = False) -> ca.Function:
+def _assembled_jacobian(step, w, p, assemble, lay: _Layout, nu: int, substeps: int,
+                        nonlinear_xs: bool = False,
+                        linearisation: ca.Function | None = None) -> ca.Function:
     """``nlp_jac_g(x, p) -> (g, jac_g_x)`` with the stage Jacobians placed by one SX copy.
 
     CasADi's AD of the MX graph evaluates the compiled stage Jacobians fast but spends as
@@ -533,11 +537,15 @@ def _assembled_jacobian(step, w, p, assemble, lay: _Layout, nu: int,
     model is taken about the actual point, ``xs = xs_value + J (w - w_value)``, so that their
     derivatives are evaluated at the actual sub-step states: ``place`` then also takes the
     point ``w`` and the states ``xs`` (which change nothing in the rows linear in xs).
+
+    ``linearisation``, from :func:`~ocp.integrators.mapped_linearisation`, gives the steps and their
+    Jacobians on all stages in one vectorised call; without it the compiled step and its
+    Jacobian are mapped over the stages.
     """
     nx, N = lay.nx, lay.N
     jac = step.jacobian()
     # Outputs of jac_F: d(xf, xs) / d(x0, u, p, theta); theta's blocks are left out.
-    used = [0, 1, 2, 4, 5, 6]
+    used = list(JACOBIAN_BLOCKS)
     ws, ps = ca.SX.sym("w", w.numel()), ca.SX.sym("p", p.numel())
     xa, X, U, R, Tk, dt, th = lay.split(ws, ps)
     n_inner = substeps - 1
@@ -572,9 +580,16 @@ def _assembled_jacobian(step, w, p, assemble, lay: _Layout, nu: int,
     place = ca.Function("place_jac_g", [ws, ps, c, *extra_in], [ca.jacobian(g_s, ws)])
     # The MX side: g itself, and the stage Jacobians from the compiled step, mapped.
     xam, Xm, Um, Rm, Tkm, dtm, thm = lay.split(w, p)
-    blocks = jac.map(N)(Xm[:, :N], Um, dtm, thm, 0, 0)
-    cm = ca.vertcat(*[blocks[j].nz[:] for j in used])
-    xf, xs = step.map(N)(Xm[:, :N], Um, dtm, thm)
+    mapped = linearisation
+    if mapped is not None and all(
+            mapped.sparsity_out(2 + i) == ca.repmat(jac.sparsity_out(j), 1, N)
+            for i, j in enumerate(used)):
+        xf, xs, *stage_blocks = mapped(Xm[:, :N], Um, dtm, thm)
+        cm = ca.vertcat(*[b.nz[:] for b in stage_blocks])
+    else:
+        blocks = jac.map(N)(Xm[:, :N], Um, dtm, thm, 0, 0)
+        cm = ca.vertcat(*[blocks[j].nz[:] for j in used])
+        xf, xs = step.map(N)(Xm[:, :N], Um, dtm, thm)
     g = assemble(xam, Xm, Um, Rm, p, Tkm, thm, xf, xs)
     extra = [w, xs] if extra_in else []
     return ca.Function("nlp_jac_g", [w, p], [g, place(w, p, cm, *extra)], ["x", "p"],

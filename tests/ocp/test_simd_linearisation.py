@@ -1,0 +1,115 @@
+"""The vectorised linearisation of the planner's NLP Jacobian (:mod:`ocp.simd`).
+
+Four stages per vector instruction, packed and unpacked by hand-written C: every output of
+every stage is held against CasADi's own AD of the RK4 step, evaluated stage by stage, and
+the NLP Jacobian built on it against the one CasADi's AD assembles.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import ocp
+from ocp.integrators import JACOBIAN_BLOCKS, make_step, mapped_linearisation
+from ocp.simd import mapped_reference, mapped_source
+from sphererobot import RobotParams, SphereRobot
+
+
+def _pendulum(erf: bool = False) -> ca.Function:
+    """A small nonlinear model with parameters, (x, u, theta) -> xdot."""
+    x, u, th = ca.SX.sym("x", 3), ca.SX.sym("u", 2), ca.SX.sym("th", 2)
+    drive = ca.erf(u[0]) if erf else u[0] * ca.cos(x[2])
+    xdot = ca.vertcat(x[1], -th[0] * ca.sin(x[0]) + drive, th[1] * x[0] * x[1] - u[1] ** 3)
+    return ca.Function("f", [x, u, th], [xdot])
+
+
+def _check_stages(f, nx, nu, substeps, n, X, U, P, theta, atol):
+    mapped = mapped_linearisation(f, nx, nu, substeps, n)
+    assert mapped is not None and mapped.is_a("External")  # compiled, not the stand-in
+    out = mapped(X, U, P, theta)
+    step = make_step(f, nx, nu, "rk4", substeps, theta_differentiable=False).expand()
+    ad = step.jacobian()
+    n_inner = substeps - 1
+    for k in range(n):
+        args = [X[:, k], U[:, k], P[0, k], theta]
+        xf, xs = step(*args)
+        blocks = ad(*args, xf, xs)
+        expected = [xf, xs, *(blocks[j] for j in JACOBIAN_BLOCKS)]
+        for i, want in enumerate(expected):
+            want = np.array(ca.densify(want))
+            cols = want.shape[1]
+            got = np.array(ca.densify(out[i]))[:, k * cols:(k + 1) * cols]
+            if i == 1:  # xs: n_inner columns per stage
+                got = np.array(out[1])[:, k * n_inner:(k + 1) * n_inner]
+            np.testing.assert_allclose(got, want, rtol=0, atol=atol,
+                                       err_msg=f"output {mapped.name_out(i)}, stage {k}")
+    return out
+
+
+@pytest.mark.parametrize("n", [1, 6])
+def test_mapped_linearisation__every_stage_equals_casadi_ad_of_the_step(n):
+    """n = 6 leaves two lanes of the second vector unused (they repeat the last stage)."""
+    rng = np.random.default_rng(n)
+    X, U = rng.normal(size=(3, n)), rng.normal(size=(2, n))
+    P = rng.uniform(0.05, 0.3, size=(1, n))  # a different step length at each stage
+    out = _check_stages(_pendulum(), 3, 2, 2, n, X, U, P, np.array([1.3, 0.7]), atol=1e-12)
+    assert float(np.abs(np.array(ca.densify(out[2]))).max()) > 0.5  # not all zero
+
+
+def test_mapped_linearisation__on_the_robot_equals_casadi_ad_to_1e_10():
+    robot = SphereRobot(RobotParams.paper(), "quaternion")
+    rng = np.random.default_rng(3)
+    n = 5
+    X = np.zeros((robot.nx, n))
+    X[0:4] = rng.normal(size=(4, n))
+    X[0:4] /= np.linalg.norm(X[0:4], axis=0)
+    X[4:6] = rng.normal(size=(2, n))
+    X[6:10] = rng.uniform(0.2, 0.7, size=(4, n))  # the masses on their rails [m]
+    X[10:13] = rng.normal(size=(3, n))
+    X[13:17] = rng.normal(scale=0.1, size=(4, n))
+    U = rng.normal(scale=0.5, size=(4, n))
+    _check_stages(robot.f, robot.nx, robot.nu, 2, n, X, U, np.full((1, n), 0.1),
+                  robot.p_default, atol=1e-10)
+
+
+def test_mapped_source__refuses_an_operation_without_a_vector_form():
+    x = ca.SX.sym("x")
+    lin = ca.Function("g", [x], [ca.erf(x)])
+    with pytest.raises(ValueError, match="no vector translation"):
+        mapped_source(lin, 4)
+    assert mapped_reference(lin, 4).size_in(0) == (1, 4)
+
+
+class _Pendulum:
+    nx, nu = 3, 2
+    state_names, control_names = ("a", "b", "c"), ("u1", "u2")
+    p_default = np.array([1.3, 0.7])
+
+    def __init__(self, erf: bool):
+        self.f = _pendulum(erf)
+
+
+@pytest.mark.parametrize("erf", [False, True], ids=["vectorised", "scalar-fallback"])
+def test_nlp_jacobian__equals_casadi_ad_of_g_with_and_without_the_vector_code(erf):
+    """With ``erf`` (no vector form) the transcription falls back to the scalar compiled
+    Jacobian; both must give CasADi's AD of the NLP's constraints (with the state bounds at
+    the inner sub-steps and a path constraint, whose rows the placement also fills)."""
+    problem = ocp.Problem(
+        model=_Pendulum(erf), horizon=1.0, intervals=6, lbx=[-2.0, -np.inf, -1.0],
+        ubx=[2.0, np.inf, 1.0], lbu=[-3.0, -3.0], ubu=[3.0, 3.0],
+        stage_residual=lambda x, u, r: ca.vertcat(u, x[1]),
+        path_constraints=lambda x, u, r: x[0] * u[1], lbg=[-1.0], ubg=[1.0],
+        terminal_constraints=lambda x, r: x[0:2])
+    tr = ocp.transcribe(problem, ocp.MultipleShooting(substeps=3, compiled=True))
+    rng = np.random.default_rng(1)
+    w, p = rng.normal(size=tr.nw), rng.normal(size=tr.np)
+    g, ours = tr.jac_g_function(w, p)
+    ad = ca.Function("ad", [tr.nlp["x"], tr.nlp["p"]],
+                     [tr.nlp["g"], ca.jacobian(tr.nlp["g"], tr.nlp["x"])])
+    g_ad, jac_ad = ad(w, p)
+    np.testing.assert_allclose(np.array(g).ravel(), np.array(g_ad).ravel(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.array(ca.densify(ours)), np.array(ca.densify(jac_ad)),
+                               rtol=0, atol=1e-10)
+    assert float(np.abs(np.array(ca.densify(ours))).max()) > 0.5
