@@ -45,8 +45,10 @@ def solver_setup(name: str, *, minimum_time: bool = False, max_iter: int = 300,
     """Solver options and transcription options for a named set-up.
 
     ``ipopt`` (default): IPOPT with the Gauss-Newton Hessian (exact for the least-squares
-    cost, cheap) and the discrete step compiled to C; ``sqp-hpipm``: SQP with HPIPM,
-    Gauss-Newton, compiled; ``fatrop`` and ``ipopt-exact``: exact Hessians, interpreted.
+    cost, cheap), the adaptive barrier update (the monotone one where it fails) and the
+    discrete step compiled to C (its Jacobian on all stages in one vectorised call);
+    ``sqp-hpipm``: SQP with HPIPM, Gauss-Newton, compiled; ``fatrop`` and ``ipopt-exact``:
+    exact Hessians, interpreted.
     Minimum-time problems need the curvature of the dynamics in the horizon, which
     Gauss-Newton drops (IPOPT then stalls near the optimum), so ``ipopt`` uses the exact
     Hessian for them.
@@ -59,8 +61,14 @@ def solver_setup(name: str, *, minimum_time: bool = False, max_iter: int = 300,
     exact = name in ("fatrop", "ipopt-exact") or minimum_time
     solver = {"ipopt": "ipopt", "ipopt-exact": "ipopt", "sqp-hpipm": "sqp",
               "fatrop": "fatrop"}[name]
+    # The adaptive barrier update: 23 IPOPT iterations on the reference roll against 36
+    # (monotone), the same optimum; where it fails (some long rolls near the reach) the
+    # monotone one solves again. With the exact Hessian it is left monotone.
+    adaptive = solver == "ipopt" and not exact
     options = SolverOptions(solver=solver, hessian="exact" if exact else "gauss-newton",
-                            max_iter=max_iter, tol=tol)
+                            max_iter=max_iter, tol=tol,
+                            mu_strategy="adaptive" if adaptive else "monotone",
+                            retry_monotone=adaptive)
     method = {"compiled": False, "expand": False} if exact else {"compiled": True}
     return options, method
 

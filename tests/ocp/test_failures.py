@@ -52,6 +52,8 @@ def test_model__without_dynamics_raises() -> None:
     (ocp.SolverOptions, {"solver": "fatrop", "hessian": "limited-memory"}, "fatrop"),
     (ocp.SolverOptions, {"max_iter": 0}, "max_iter=0"),
     (ocp.SolverOptions, {"tol": -1.0}, "tol=-1.0"),
+    (ocp.SolverOptions, {"mu_strategy": "probing"}, "mu_strategy='probing'.*adaptive"),
+    (ocp.SolverOptions, {"retry_monotone": 1}, "retry_monotone=1"),
 ])
 def test_options__bad_value_raises_naming_it(factory, kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
@@ -95,3 +97,21 @@ def test_infeasible_problem__returns_failure_with_status(options: ocp.SolverOpti
     result = ocp.build_solver(ocp.transcribe(problem), options).solve(np.zeros(2))
     assert result.success is False
     assert result.status not in ("Solve_Succeeded", "0", "")
+
+
+def test_retry_monotone__solves_a_failed_problem_again_and_counts_both_attempts() -> None:
+    """The infeasible roll fails with either barrier update; with the retry the result is
+    the monotone attempt's, with the iterations and time of both."""
+    problem = _problem(lbu=[-1.0], ubu=[1.0], stage_cost=lambda x, u, r: ca.sumsqr(u),
+                       terminal_constraints=lambda x, r: x - REST_TO_REST)
+    tr = ocp.transcribe(problem)
+
+    def solve(**kw):
+        return ocp.build_solver(tr, ocp.SolverOptions(max_iter=60, **kw)).solve(np.zeros(2))
+
+    adaptive, monotone = solve(mu_strategy="adaptive"), solve()
+    both = solve(mu_strategy="adaptive", retry_monotone=True)
+    assert not (adaptive.success or monotone.success or both.success)
+    assert both.status == monotone.status
+    assert both.iterations == adaptive.iterations + monotone.iterations
+    np.testing.assert_array_equal(both.w, monotone.w)
