@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from ocp.result import OcpResult
-from ocp.rolling import RollTask, build_planner
+from ocp.rolling import Replay, RollTask, build_planner, replay
 from ocp.rolling.references import line
 from ocp.rolling.results_io import load_plan, load_tracking
 from ocp.rolling.runs import save_plan
@@ -113,6 +113,27 @@ def test_load_plan__gives_back_the_plan_save_plan_wrote(plan, robot, tmp_path):
     _same(loaded.start, plan.start, "start")
     for name in ("orientation", "message", "verify", "outcome", "floor"):
         assert getattr(loaded, name) == getattr(plan, name), name
+
+
+def test_replay__loads_back_exactly_alone_and_inside_plan_json(plan, robot, tmp_path):
+    verified = dataclasses.replace(plan, verify=replay(plan))
+    rep = verified.verify
+    assert isinstance(rep, Replay) and rep.engine == "model" and rep.tolerance == 1e-12
+    assert rep.miss_to_target_m < 1e-3 and rep["miss_to_target_m"] == rep.miss_to_target_m
+    assert "error" not in rep and rep.get("slip_time_s") is None
+    assert Replay.load(rep.save(tmp_path / "replay.json")) == rep
+    save_plan(verified, tmp_path / "plan", robot=robot)
+    assert load_plan(tmp_path / "plan").verify == rep
+    assert json.loads((tmp_path / "plan" / "plan.json").read_text())["verify"] == rep.to_json()
+
+
+def test_replay__of_a_failed_replay_holds_only_the_error(tmp_path):
+    failed = Replay(engine="model", error="cvodes gave up")
+    assert dict(failed) == {"engine": "model", "error": "cvodes gave up"}
+    assert Replay.load(failed.save(tmp_path / "r.json")) == failed
+    (tmp_path / "bad.json").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="not a result"):
+        Replay.load(tmp_path / "bad.json")
 
 
 def test_load_plan__without_the_npz_keeps_every_field_but_the_multipliers(plan, robot, tmp_path):

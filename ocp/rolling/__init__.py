@@ -4,7 +4,8 @@ Unlike the core of :mod:`ocp`, this subpackage knows the robot (:mod:`sphererobo
 """
 
 from ..compile import set_cache_app
-from .planning import PLAN_SOLVERS, Plan, Planner, RollTask, build_planner, replay, rest_state
+from .planning import PLAN_SOLVERS, Plan, Planner, RollTask, build_planner, rest_state
+from .replays import Replay, replay
 from .results_io import load_plan, load_tracking
 from .references import (
     PathReference,
@@ -19,7 +20,8 @@ from .references import (
 # The robot's compiled code is cached under ~/.cache/sphererobot (or $SPHEREROBOT_CACHE).
 set_cache_app("sphererobot")
 
-__all__ = ["PLAN_SOLVERS", "PathReference", "Plan", "Planner", "RollTask", "benchmark_path",
+__all__ = ["PLAN_SOLVERS", "PathReference", "Plan", "Planner", "Replay", "RollTask",
+           "benchmark_path",
            "load_plan", "load_tracking",
            "build_planner", "circle", "figure_eight", "from_csv", "line", "polyline", "replay",
            "rest_state"]

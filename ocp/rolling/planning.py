@@ -27,10 +27,11 @@ from ..result import OcpResult
 from ..solvers import SolverOptions, build_solver
 from ..transcription import MultipleShooting, transcribe
 from .references import PathReference
+from .replays import Replay, replay
 from .terrain import Obstacle, as_obstacles, check_clear, clearance, obstacle_rows
 
-__all__ = ["PLAN_SOLVERS", "Plan", "Planner", "RollTask", "build_planner", "rest_state",
-           "solver_setup"]
+__all__ = ["PLAN_SOLVERS", "Plan", "Planner", "Replay", "RollTask", "build_planner", "replay",
+           "rest_state", "solver_setup"]
 
 Outcome = Literal["solved", "infeasible", "not_converged"]
 
@@ -265,7 +266,7 @@ class Plan:
     task: RollTask
     start: np.ndarray
     message: str = ""
-    verify: dict = field(default_factory=dict)
+    verify: Replay | None = None
     outcome: Outcome = "solved"
     floor: Floor = field(default_factory=Floor)
 
@@ -308,7 +309,8 @@ class Plan:
             "waypoints": [list(w) for w in self.task.waypoints],
             "horizon_s": float(r.t[-1]), "intervals": self.task.intervals,
             "substeps": self.task.substeps, "minimum_time": self.task.minimum_time,
-            "no_slip": self.task.no_slip, "start": self.start, "verify": self.verify,
+            "no_slip": self.task.no_slip, "start": self.start,
+            "verify": self.verify.to_json() if self.verify else {},
             "outcome": self.outcome, "floor": self.floor.to_dict(),
             "obstacles": [o.to_dict() for o in self.task.obstacles],
             "obstacle_margin": self.task.obstacle_margin,
@@ -738,38 +740,3 @@ def build_planner(robot: SphereRobot, task: RollTask, solver: str = "ipopt") -> 
                    waypoint_nodes=tuple(wp_nodes))
 
 
-def replay(plan: Plan, *, tol: float = 1e-12, params: RobotParams | None = None) -> dict:
-    """Replay a plan's torques open loop through a cvodes simulation and measure the miss.
-
-    Parameters
-    ----------
-    plan : Plan
-    tol : float
-        cvodes relative and absolute tolerance.
-    params : RobotParams, optional
-        Replay on a robot with other parameters (default: the plan's own).
-
-    Returns
-    -------
-    dict
-        ``end_m`` the replayed end point, ``miss_to_target_m``, ``miss_to_plan_m`` (distance
-        of the replayed end from the plan's), ``max_deviation_m`` (largest distance from the
-        plan's path at the nodes), ``stop_reason`` (a mass reached a rail end, or ``None``).
-    """
-    from sphererobot import simulate
-
-    robot = SphereRobot(params or plan.robot_params, plan.orientation, floor=plan.floor)
-    r = plan.result
-    sim = simulate(robot, plan.start, r.u, r.t, rtol=tol, atol=tol)
-    ix, iy = robot.index("x"), robot.index("y")
-    planned = r.x[:, [ix, iy]]
-    n = sim.position.shape[0]
-    end = sim.position[-1]
-    return {
-        "end_m": end.tolist(),
-        "miss_to_target_m": float(np.linalg.norm(end - np.asarray(plan.task.end_point))),
-        "miss_to_plan_m": float(np.linalg.norm(end - planned[-1])),
-        "max_deviation_m": float(np.max(np.linalg.norm(sim.position - planned[:n], axis=1))),
-        "stop_reason": sim.stop_reason,
-        "tolerance": tol,
-    }

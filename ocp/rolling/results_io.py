@@ -26,6 +26,7 @@ from sphererobot.results import read_json_object
 
 from ..result import OcpResult
 from .planning import Plan, RollTask
+from .replays import Replay
 from .tracking import TrackingResult
 
 __all__ = ["load_plan", "load_tracking", "plan_from_json", "tracking_from_json"]
@@ -84,7 +85,8 @@ def plan_from_json(data: dict, *, result: OcpResult | None = None,
         return Plan(result=result, robot_params=RobotParams(**data["params"]),
                     orientation=str(data["orientation"]), task=_task(data),
                     start=np.asarray(data["start"], dtype=float),
-                    message=str(data.get("message", "")), verify=dict(data.get("verify") or {}),
+                    message=str(data.get("message", "")),
+                    verify=Replay.from_json(data["verify"]) if data.get("verify") else None,
                     outcome=data.get("outcome", "solved"),
                     floor=Floor(**data["floor"]) if data.get("floor") else Floor())
     except (TypeError, ValueError) as exc:

@@ -20,7 +20,8 @@ from sphererobot import RobotParams, SphereRobot
 from sphererobot.io import atomic_path, staged_dir, write_json
 
 from .. import interrupt
-from .planning import Plan, Planner, RollTask, build_planner, replay
+from .planning import Plan, Planner, RollTask, build_planner
+from .replays import verify_plan
 from .references import PathReference
 from .tracking import Tracker, TrackingResult, TrackingSpec, build_tracker, mismatched, track
 
@@ -28,42 +29,6 @@ __all__ = ["DemoResult", "build_path_tracker", "plan_roll", "run_demo", "save_pl
            "save_tracking", "stop_reason_of", "track_path", "verify_plan"]
 
 log = logging.getLogger(__name__)
-
-
-def replay_in_mujoco(plan: Plan) -> dict:
-    """A plan's torques replayed open loop in MuJoCo (an independent multibody engine), with
-    the figures of :func:`~ocp.rolling.planning.replay` plus the slip."""
-    import numpy as np
-
-    from sphererobot.mujoco import replay_mujoco
-
-    r = plan.result
-    floor = {"slope_deg": plan.floor.slope_deg, "heading_deg": plan.floor.heading_deg}
-    rep = replay_mujoco(plan.start, r.t, r.u, plan.robot_params, **floor)
-    ix, iy = list(r.state_names).index("x"), list(r.state_names).index("y")
-    planned = r.x[:, [ix, iy]]
-    end = rep.position[-1]
-    return {"engine": "mujoco", "end_m": end.tolist(),
-            "miss_to_target_m": float(np.linalg.norm(end - np.asarray(plan.task.end_point))),
-            "miss_to_plan_m": float(np.linalg.norm(end - planned[-1])),
-            "max_deviation_m": float(np.max(np.linalg.norm(rep.position - planned, axis=1))),
-            "stop_reason": None, "slip_time_s": float(rep.slip_time),
-            "max_slip_speed_m_s": float(np.max(rep.slip_speed, initial=0.0)),
-            "end_stop_impacts": int(rep.impacts)}
-
-
-def verify_plan(plan: Plan, engine: str = "model") -> dict:
-    """:func:`~ocp.rolling.planning.replay` (``engine="model"``) or :func:`replay_in_mujoco`,
-    with a failed replay of a failed plan reported as ``{"error": ...}`` (cvodes may give up
-    on the torques of a plan that did not converge)."""
-    try:
-        if engine == "mujoco":
-            return replay_in_mujoco(plan)
-        return {"engine": "model", **replay(plan)}
-    except RuntimeError as exc:
-        if plan.success:
-            raise
-        return {"error": " ".join(str(exc).split())}
 
 
 def plan_roll(planner: Planner, *, verify: bool | str = False) -> tuple[Plan, str | None]:
