@@ -16,6 +16,11 @@ The cache is shared by every process of the user, so it is built to survive them
   (``<name>_<key>.lock``, ``fcntl.flock``) lets one process compile while the others wait and
   load its result. Temporary files left by killed builds (owner gone, or older than an hour)
   are deleted when a build runs.
+- Parts and aliases. Code given as several C units (the vector code of :mod:`ocp.simd`) is
+  compiled unit by unit, side by side, into object files cached under their own keys
+  (``part_<key>.o``), so a unit shared by several libraries compiles once. A caller whose
+  source is slow to generate records the library under a fingerprint of what it is made
+  from (``<name>_<key>.alias``) and finds it again with :func:`load_alias`.
 - Verification. A SHA-256 of each library is written after it (``<name>_<key>.so.sha256``,
   ``sha256sum -c`` format). A library is loaded only if its checksum matches; a missing or
   wrong checksum, or a library that fails to load, is reported in one warning ("damaged") and
@@ -60,7 +65,7 @@ except ImportError:  # pragma: no cover - Windows: atomic renames still keep the
     fcntl = None
 
 __all__ = ["CompileError", "DEFAULT_FLAGS", "cache_dir", "compile_function", "compile_stats",
-           "reset_compile_stats", "set_cache_app"]
+           "load_alias", "reset_compile_stats", "set_cache_app"]
 
 log = logging.getLogger(__name__)
 
@@ -159,7 +164,8 @@ def reset_compile_stats() -> None:
 
 def compile_function(fn: ca.Function, *, jacobian: bool | ca.Function = True,
                      flags: tuple[str, ...] = DEFAULT_FLAGS, require: bool = False,
-                     source: str | Sequence[str] | None = None) -> ca.Function:
+                     source: str | Sequence[str] | None = None,
+                     alias: str | None = None) -> ca.Function:
     """A compiled copy of ``fn`` (and of its Jacobian, which CasADi then uses for AD).
 
     Parameters
@@ -181,6 +187,10 @@ def compile_function(fn: ca.Function, *, jacobian: bool | ca.Function = True,
         what runs on a fallback (e.g. :func:`ocp.simd.mapped_source`). Several translation
         units are compiled side by side (one per core) into object files, each cached under
         its own key so that a part shared by several libraries is compiled once, then linked.
+    alias : str, optional
+        A fingerprint of what ``fn`` and ``source`` are made from, cheaper to compute than
+        they are: the library is also recorded under it, and :func:`load_alias` then finds
+        it without building either.
 
     Returns
     -------
@@ -225,10 +235,41 @@ def compile_function(fn: ca.Function, *, jacobian: bool | ca.Function = True,
         ext, _ = _load_verified(entry, fn)
         if ext is not None:
             _count("loaded")
+        else:
+            entry = _Entry(folder=_writable(entry.folder), stem=entry.stem)
+            with _locked(entry, name):
+                ext = _build_or_load(fn, entry, cc, flags, sources, require)
+        if alias is not None and ext is not fn:
+            with contextlib.suppress(OSError):
+                _write_atomic(_alias_path(entry.folder, name, alias, cc, flags),
+                              entry.lib.name + "\n")
+        return ext
+
+
+def load_alias(name: str, alias: str, *, flags: tuple[str, ...] = DEFAULT_FLAGS
+               ) -> ca.Function | None:
+    """The library :func:`compile_function` recorded for ``name`` under ``alias`` (with the
+    same flags, compiler and machine), if it is there and its checksum matches; else None."""
+    cc = _find_compiler()
+    if cc is None:
+        return None
+    for folder in dict.fromkeys([cache_dir(), _writable(cache_dir())]):
+        try:
+            lib = _alias_path(folder, name, alias, cc, tuple(flags)).read_text().strip()
+        except OSError:
+            continue
+        stem = lib[:-3] if lib.endswith(".so") else lib
+        ext, _ = _load_verified(_Entry(folder=folder, stem=stem), None, name=name)
+        if ext is not None:
+            _count("loaded")
             return ext
-        entry = _Entry(folder=_writable(entry.folder), stem=entry.stem)
-        with _locked(entry, name):
-            return _build_or_load(fn, entry, cc, flags, sources, require)
+    return None
+
+
+def _alias_path(folder: Path, name: str, alias: str, cc: _Compiler,
+                flags: tuple[str, ...]) -> Path:
+    key = hashlib.sha256("\0".join([alias, _tag(cc, flags)]).encode()).hexdigest()[:20]
+    return folder / f"{name}_{key}.alias"
 
 
 def _tag(cc: _Compiler, flags: tuple[str, ...]) -> str:
@@ -342,9 +383,12 @@ def _object_trusted(path: Path) -> bool:
         return False
 
 
-def _load_verified(entry: _Entry, fn: ca.Function) -> tuple[ca.Function | None, str | None]:
-    """The library as a Function if its checksum matches, else (None, what is wrong), with
-    (None, None) for a library that does not exist."""
+def _load_verified(entry: _Entry, fn: ca.Function | None, *, name: str | None = None
+                   ) -> tuple[ca.Function | None, str | None]:
+    """The library as a Function if its checksum matches (and its signature is ``fn``'s,
+    when ``fn`` is given), else (None, what is wrong), with (None, None) for a library that
+    does not exist."""
+    name = fn.name() if fn is not None else name
     try:
         if not entry.lib.is_file():
             return None, None
@@ -358,14 +402,15 @@ def _load_verified(entry: _Entry, fn: ca.Function) -> tuple[ca.Function | None, 
     if actual != recorded:
         return None, f"SHA-256 {actual[:12]}... differs from the recorded {recorded[:12]}..."
     try:
-        ext = ca.external(fn.name(), str(entry.lib))
+        ext = ca.external(name, str(entry.lib))
     except RuntimeError as exc:
         # CasADi lists every folder it searched; the loader's own error is the useful line.
         mine = [line.split(f"{entry.lib}:", 1)[1].strip() for line in str(exc).splitlines()
                 if f"Error code: {entry.lib}:" in line]
         return None, "loading failed: " + (mine[0] if mine else _summary(str(exc), lines=2))
-    if ext.name_in() != fn.name_in() or ext.name_out() != fn.name_out() or any(
-            ext.sparsity_in(i) != fn.sparsity_in(i) for i in range(fn.n_in())):
+    if fn is not None and (ext.name_in() != fn.name_in() or ext.name_out() != fn.name_out()
+                           or any(ext.sparsity_in(i) != fn.sparsity_in(i)
+                                  for i in range(fn.n_in()))):
         return None, "its signature differs from the Function's"
     return ext, None
 

@@ -19,7 +19,9 @@ from __future__ import annotations
 
 from typing import Literal
 
+import hashlib
 import logging
+from pathlib import Path
 
 import casadi as ca
 
@@ -227,19 +229,28 @@ def mapped_linearisation(f: ca.Function, nx: int, nu: int, substeps: int,
     states come with it. ``None`` when the model has an operation without a vector form or the
     compiler fails (one warning; the caller uses the scalar compiled Jacobian).
     """
-    from .compile import CompileError, compile_function
-    from .simd import mapped_reference, mapped_source
+    from . import simd
+    from .compile import CompileError, compile_function, load_alias
 
+    # Building the step's SX and its 2.5 MB of C takes a second: a library built before is
+    # found by a fingerprint of what they are made from (the model, the sizes, this code).
+    name = f"lin_F_map{n}"
+    alias = hashlib.sha256("\0".join([
+        f.serialize(), f"{nx} {nu} {substeps} {n}", Path(__file__).read_text(),
+        Path(simd.__file__).read_text()]).encode()).hexdigest()
+    found = load_alias(name, alias, flags=SIMD_FLAGS)
+    if found is not None:
+        return found
     lin = step_linearisation(f, nx, nu, substeps)
     try:
-        source = mapped_source(lin, n, shared=(3,))
+        source = simd.mapped_source(lin, n, shared=(3,))
     except ValueError as exc:
         log.warning("the vectorised linearisation is not available (%s); using the scalar "
                     "compiled Jacobian", exc)
         return None
     try:
-        return compile_function(mapped_reference(lin, n, shared=(3,)), source=source,
-                                flags=SIMD_FLAGS, require=True)
+        return compile_function(simd.mapped_reference(lin, n, shared=(3,)), source=source,
+                                flags=SIMD_FLAGS, require=True, alias=alias)
     except CompileError as exc:
         log.warning("the vectorised linearisation did not compile (%s); using the scalar "
                     "compiled Jacobian", str(exc).splitlines()[0])

@@ -331,3 +331,44 @@ def _worker() -> None:
 
 if __name__ == "__main__":
     _worker()
+
+
+def _stage(g: float) -> ca.Function:
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u")
+    return ca.Function("stage", [x, u], [g * x * u, ca.sin(x[0]) + u], ["x", "u"], ["y", "z"])
+
+
+def test_sources__units_compile_to_objects_that_later_libraries_reuse(tmp_path, caplog):
+    """The vector code of :mod:`ocp.simd` comes as units independent of the stage count and
+    one interface unit: a second stage count compiles only its interface."""
+    from ocp.simd import mapped_reference, mapped_source
+
+    fn = _stage(1.25)
+    rng = np.random.default_rng(0)
+    objects = []
+    for n in (3, 6):
+        ref = mapped_reference(fn, n)
+        ext = cc.compile_function(ref, source=mapped_source(fn, n, units=2), require=True)
+        assert ext.is_a("External")
+        x, u = rng.normal(size=(2, n)), rng.normal(size=(1, n))
+        for got, want in zip(ext(x, u), ref(x, u), strict=True):
+            np.testing.assert_allclose(np.array(got), np.array(want), rtol=0, atol=1e-14)
+        objects.append(sorted(p.name for p in (tmp_path / "cache").glob("part_*.o")))
+    # A small function is one unit of vector code (the robot's are four), and the interface.
+    assert len(objects[0]) == 2
+    assert set(objects[0]) < set(objects[1]) and len(objects[1]) == 3
+    assert cc.compile_stats()["compiled"] == 2
+
+
+def test_alias__finds_the_library_without_its_source_and_refuses_a_damaged_one(tmp_path):
+    fn = model(2.5)
+    ext = cc.compile_function(fn, alias="made-from-2.5")
+    found = cc.load_alias("f", "made-from-2.5")
+    assert found is not None and np.allclose(evaluate(found), expected(2.5))
+    assert cc.load_alias("f", "made-from-something-else") is None
+    assert cc.load_alias("f", "made-from-2.5", flags=("-O2",)) is None  # other flags
+    lib = next((tmp_path / "cache").glob("f_*.so"))
+    with open(lib, "ab") as handle:  # appended bytes: the checksum no longer matches
+        handle.write(b"\0")
+    assert cc.load_alias("f", "made-from-2.5") is None
+    assert np.allclose(evaluate(ext), expected(2.5))
