@@ -19,7 +19,7 @@ def test_export_controller__writes_c_that_builds_and_runs_the_closed_loop(tmp_pa
     assert run(["export", "--controller", "--out", str(out)], extra=commands()) == 0
     for name in ("main.c", "rti_controller.h", "Makefile", "README.txt", "scenario.txt"):
         assert (out / name).stat().st_size > 0, name
-    subprocess.run(["make", "-s"], cwd=out, check=True, timeout=600)
+    subprocess.run(["make", "-s", "-j2"], cwd=out, check=True, timeout=600)
     proc = subprocess.run(["./closed_loop", "scenario.txt"], cwd=out, capture_output=True,
                           text=True, timeout=120, check=True)
     rows = [ln.split() for ln in proc.stdout.splitlines() if ln and ln[0].isdigit()]

@@ -110,15 +110,16 @@ int main(int argc, char** argv) {
 """
 
 MAKEFILE = """# Per-file flags: the large generated model code compiles fast at a low level; the small
-# solver pays for vectorisation.
+# solver pays for vectorisation. The vector code is in several files: make -j builds them
+# side by side.
 CC ?= gcc
 OBJ = {objects}
 closed_loop: main.c $(OBJ) rti_controller.h
 \t$(CC) -O2 main.c $(OBJ) -lm -o closed_loop
 rti_model.o: rti_model.c
 \t$(CC) -c {model_flags} rti_model.c -o rti_model.o
-rti_simd.o: rti_simd.c
-\t$(CC) -c {model_flags} rti_simd.c -o rti_simd.o
+rti_simd_%.o: rti_simd_%.c
+\t$(CC) -c {model_flags} $< -o $@
 rti_solver.o: rti_solver.c
 \t$(CC) -c {solver_flags} rti_solver.c -o rti_solver.o
 """
@@ -191,7 +192,7 @@ def export_controller(tracker, out_dir: str | Path, *, reference=None, x0=None,
     files = {
         "rti_model.c": src.model,
         "rti_solver.c": src.solver,
-        **({"rti_simd.c": src.simd} if src.simd else {}),
+        **{f"rti_simd_{i}.c": text for i, text in enumerate(src.simd)},
         "rti_controller.h": HEADER.format(N=mf.N, nx=mf.nx, nu=mf.nu, nr=mf.nr, np=mf.np,
                                           nw=tr.nw, dt=float(dt)),
         "main.c": MAIN,
@@ -200,13 +201,14 @@ def export_controller(tracker, out_dir: str | Path, *, reference=None, x0=None,
     }
     model_flags = tuple(f for f in MODEL_FLAGS if not (portable and f.startswith("-march")))
     solver_flags = tuple(f for f in SOLVER_FLAGS if not (portable and f.startswith("-march")))
-    objects = ["rti_model.o", *(["rti_simd.o"] if src.simd else []), "rti_solver.o"]
+    simd_objects = [f"rti_simd_{i}.o" for i in range(len(src.simd))]
+    objects = ["rti_model.o", *simd_objects, "rti_solver.o"]
     files["Makefile"] = MAKEFILE.format(model_flags=" ".join(model_flags),
                                         solver_flags=" ".join(solver_flags),
                                         objects=" ".join(objects))
     files["README.txt"] = (
         "The condensed real-time iteration of ocp.rti_c, exported.\n\n"
-        "  make            builds closed_loop (or the three commands below)\n"
+        "  make -j         builds closed_loop (or the commands below)\n"
         "  ./closed_loop scenario.txt   prints k, the torques and the status per step\n\n"
         "scenario.txt: 'steps rows warm_up', x0, params, then one reference row per control\n"
         "period (the horizon of step k is rows k..k+N).\n"
@@ -215,8 +217,7 @@ def export_controller(tracker, out_dir: str | Path, *, reference=None, x0=None,
     for name, text in files.items():
         (out / name).write_text(text)
     build = (("gcc", "-c", *model_flags, "rti_model.c", "-o", "rti_model.o"),
-             *([("gcc", "-c", *model_flags, "rti_simd.c", "-o", "rti_simd.o")]
-               if src.simd else []),
+             *(("gcc", "-c", *model_flags, o[:-2] + ".c", "-o", o) for o in simd_objects),
              ("gcc", "-c", *solver_flags, "rti_solver.c", "-o", "rti_solver.o"),
              ("gcc", "-O2", "main.c", *objects, "-lm", "-o", "closed_loop"))
     log.info("exported the controller to %s", out)

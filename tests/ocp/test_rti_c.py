@@ -329,7 +329,7 @@ def test_exported_closed_loop__compiled_with_gcc_matches_python(robot_case, tmp_
     steps = 50
     ex = export_controller(tracker, tmp_path, reference=path, x0=x0, steps=steps)
     # CasADi's model file at -O0 (1 s): this checks the exported C, not its speed; the rest
-    # with the export's own flags (rti_simd.c takes 25 s at -O1 -march=native, 72 s at -O0).
+    # with the export's own flags (the rti_simd_*.c take 25 s at -O1 -march=native, 72 s at -O0).
     fast = ("gcc", "-c", "-O0", "rti_model.c", "-o", "rti_model.o")
     for cmd in (fast, *(c for c in ex.build if c[-3] != "rti_model.c")):
         subprocess.run(cmd, cwd=tmp_path, check=True, capture_output=True)
