@@ -40,8 +40,10 @@ from ocp.rolling.planning import (
 )
 from sphererobot import RobotParams, SphereRobot
 
+# The reference problem of issue 4, kept as it was: 1 mm from the rail's near end (the
+# planner's default margin became 1 % of the span later).
 TASK = RollTask(target=(2.0, 0.0), horizon=4.0, intervals=40, substeps=2,
-                rail_range=(0.0, 0.9), torque_limit=5.0)
+                rail_range=(0.0, 0.9), torque_limit=5.0, rail_margin=1e-3)
 SLOW = ("fatrop", "ipopt-exact")
 VELOCITIES = ("wx", "wy", "wz", "d1_dot", "d2_dot", "d3_dot", "d4_dot")
 MAX_ITER = 300  # as our planner's

@@ -47,7 +47,7 @@ def test_capability__planned_figures_respect_their_physical_bounds():
     # Planning reaches part of the static bound: climbing costs more than holding.
     assert 0 < cap.climb_deg <= cap.hold_deg <= bound
     assert cap.hold_deg > 0.5 * bound
-    a_cap = max_acceleration(p, (p.rail_min + 1e-3, p.rail_max - 1e-3))
+    a_cap = max_acceleration(p, _default_rails(p))
     for T in o.horizons:
         # Bang-bang at the instantaneous cap bounds the reach from above.
         assert 0 < cap.distance_m[T] <= a_cap * T**2 / 4
@@ -86,3 +86,9 @@ def test_cli__sweep_writes_the_envelope_against_the_parameter(tmp_path, capsys):
     header = (out / "sweep.csv").read_text().splitlines()[0]
     assert header.startswith("moving_mass,")
     assert (out / "sweep.png").stat().st_size > 10_000
+
+
+def _default_rails(p) -> tuple[float, float]:
+    """The planner's default range: 1 % of the span inside each rail end."""
+    span = p.rail_max - p.rail_min
+    return p.rail_min + 0.01 * span, p.rail_max - 0.01 * span

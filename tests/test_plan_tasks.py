@@ -61,3 +61,18 @@ def test_roll_task__bad_values_raise_naming_them():
         RollTask(target=(1.0, 0.0), final_orientation=(0, 0, 0, 0))
     with pytest.raises(ValueError, match="target .* or a path"):
         RollTask()
+
+
+@pytest.mark.parametrize(("margin", "lo", "hi"), [(None, 0.01, 0.99), (1e-3, 0.001, 0.999)],
+                         ids=["default-1-percent", "1-mm"])
+def test_rail_margin__a_demanding_roll_keeps_its_masses_that_far_from_the_stops(
+        robot, margin, lo, hi):
+    """1.5 m in 4 s needs the masses at the ends of their rails: by default 1 % of the
+    1 m span (10 mm) from the stops, as the tracker's soft range, and no nearer."""
+    task = RollTask(target=(1.5, 0.0), horizon=4.0, intervals=20, rail_margin=margin)
+    plan = build_planner(robot, task).solve()
+    assert plan.success, plan.result.status
+    d = plan.result.x[:, robot.rail_indices]
+    assert d.min() >= lo - 1e-7 and d.max() <= hi + 1e-7
+    # The margin is what holds them: some mass sits on it.
+    assert min(abs(d.min() - lo), abs(d.max() - hi)) < 1e-6

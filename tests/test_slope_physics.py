@@ -148,8 +148,14 @@ def test_plan_on_a_slope__beyond_the_holding_bound_is_infeasible_with_the_reason
 
     robot, built = planners
     p = robot.params
-    bound = holding_slope(p, (p.rail_min + 1e-3, p.rail_max - 1e-3))
+    bound = holding_slope(p, _default_rails(p))
     plan = built[(1.0, 0.0)].solve(floor=Floor(slope_deg=bound + 1.5))
     assert plan.outcome == "infeasible"
     assert "steeper than this design can hold" in plan.message
     assert f"{bound:.3g} deg" in plan.message
+
+
+def _default_rails(p) -> tuple[float, float]:
+    """The planner's default range: 1 % of the span inside each rail end."""
+    span = p.rail_max - p.rail_min
+    return p.rail_min + 0.01 * span, p.rail_max - 0.01 * span

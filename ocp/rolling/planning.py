@@ -119,8 +119,10 @@ class RollTask:
         Planning range of the masses [m]; default the robot's rail range. Kept at least
         ``rail_margin`` inside the rail ends, at the nodes and at the RK4 sub-steps
         (docs/physics.md, item 9).
-    rail_margin : float
-        Clearance from the physical rail ends [m].
+    rail_margin : float, optional
+        Clearance from the physical rail ends [m]; default (``None``) 1 % of the design's
+        rail span at each end, as the tracker's soft range, so that a plan does not park the
+        masses on the hard stops.
     torque_limit : float, optional
         ``|tau_i|`` bound [N m]; default the robot's.
     no_slip : bool
@@ -147,7 +149,7 @@ class RollTask:
     final_orientation: tuple[float, float, float, float] | None = None
     rest_at_end: bool = True
     rail_range: tuple[float, float] | None = None
-    rail_margin: float = 1e-3
+    rail_margin: float | None = None
     torque_limit: float | None = None
     no_slip: bool = False
     velocity_weight: float = 1e-3
@@ -166,6 +168,8 @@ class RollTask:
         object.__setattr__(self, "obstacles", as_obstacles(self.obstacles))
         for name in ("rail_margin", "velocity_weight", "obstacle_margin"):
             v = getattr(self, name)
+            if name == "rail_margin" and v is None:
+                continue
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"{name}={v!r} must be a finite number >= 0")
         for name in ("intervals", "substeps"):
@@ -479,13 +483,26 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                            a[0] * b[1:] + b[0] * a[1:] + np.cross(a[1:], b[1:])])
 
 
+#: The default clearance of planned masses from the rail ends, a fraction of the span.
+RAIL_MARGIN_FRACTION = 0.01
+
+
+def rail_margin(params: RobotParams, task: RollTask) -> float:
+    """The task's clearance from the rail ends for a design [m]: its own, or
+    :data:`RAIL_MARGIN_FRACTION` of the design's rail span."""
+    if task.rail_margin is not None:
+        return float(task.rail_margin)
+    return RAIL_MARGIN_FRACTION * (params.rail_max - params.rail_min)
+
+
 def _rail_bounds(params: RobotParams, task: RollTask) -> tuple[float, float]:
     p = params
+    margin = rail_margin(p, task)
     lo, hi = task.rail_range or (p.rail_min, p.rail_max)
-    lo, hi = max(lo, p.rail_min + task.rail_margin), min(hi, p.rail_max - task.rail_margin)
+    lo, hi = max(lo, p.rail_min + margin), min(hi, p.rail_max - margin)
     if lo >= hi:
         raise ValueError(f"rail_range {task.rail_range} leaves no room inside the rails "
-                         f"[{p.rail_min}, {p.rail_max}] m with margin {task.rail_margin} m")
+                         f"[{p.rail_min}, {p.rail_max}] m with margin {margin:.4g} m")
     return lo, hi
 
 

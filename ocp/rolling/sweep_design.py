@@ -136,16 +136,14 @@ class DesignCase:
 
     def __call__(self, case: dict) -> dict:
         from .planning import replay as replay_plan
-        from .planning import rest_state
+        from .planning import _rail_bounds, rest_state
 
         params = params_with(RobotParams.preset(self.preset),
                              {k[2:]: v for k, v in case.items() if k.startswith("p_")})
         target = np.array([case["target_x"], case["target_y"]])
         planner = self.planner(params, case["horizon_s"])
-        margin = planner.task.rail_margin
         x0 = rest_state(planner.robot, position=tuple(-target),
-                        rail_range=(params.rail_min + margin, params.rail_max - margin),
-                        params=params)
+                        rail_range=_rail_bounds(params, planner.task), params=params)
         floor = Floor(slope_deg=case["slope_deg"])
         plan = planner.solve(x0, params=params, floor=floor)
         _raise_if_stopped()
