@@ -365,22 +365,16 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
     # A serial map: CasADi's thread map starts threads at every call, and with the stage
     # Jacobians at about 80 us each that made the NLP Jacobian slower, not faster (measured).
     xf, xs = step.map(N)(X[:, :N], U, dt_row, th)
-    xs_sym, u_sym, r_sym = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("r", nr)
-    th_sym = ca.SX.sym("theta", nth)
-    h = ca.Function("h", [xs_sym, u_sym, r_sym, th_sym],
-                    [ca.SX(pr.path_constraint_function()(xs_sym, u_sym, r_sym, th_sym))]) \
-        if pr.n_path else None
-    hN = ca.Function("hN", [xs_sym, r_sym, th_sym],
-                     [ca.SX(pr.callback("terminal_constraints")(xs_sym, r_sym, th_sym))]) \
+    h = _sx_function("h", pr.path_constraint_function(), nx, nu, nr, nth) if pr.n_path \
+        else None
+    hN = _sx_function("hN", pr.callback("terminal_constraints"), nx, nr, nth) \
         if pr.n_terminal else None
     bounded = np.flatnonzero(np.isfinite(pr.lbx) | np.isfinite(pr.ubx))
     n_inner = method.substeps - 1
     sub_bounded = bounded if method.bound_substeps and n_inner and bounded.size else \
         np.zeros(0, dtype=int)
     n_sub = pr.n_substep if n_inner else 0
-    hs = ca.Function("hs", [xs_sym, th_sym],
-                     [ca.SX(pr.callback("substep_constraints")(xs_sym, th_sym))]) \
-        if n_sub else None
+    hs = _sx_function("hs", pr.callback("substep_constraints"), nx, nth) if n_sub else None
 
     def assemble(xa, X, U, R, p, Tk, th, xf, xs):
         """g in stage order, from the layout and the steps' outputs."""
@@ -409,30 +403,7 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
         jac_g = _assembled_jacobian(step, w, p, assemble, lay, nu, method.substeps,
                                     nonlinear_xs=bool(n_sub), linearisation=lin)
 
-    # Cost: f = 1/2 |res|^2 + f_other.
-    f_other = ca.MX(0)
-    if pr.stage_cost is not None:
-        lf = ca.Function("l", [xs_sym, u_sym, r_sym, th_sym],
-                         [pr.callback("stage_cost")(xs_sym, u_sym, r_sym, th_sym)])
-        f_other += ca.sum2(dt * lf.map(N)(X[:, :N], U, R[:, :N], th)) if ft else \
-            dt * ca.sum2(lf.map(N)(X[:, :N], U, R[:, :N], th))
-    if pr.terminal_cost is not None:
-        vf = ca.Function("V", [xs_sym, r_sym, th_sym],
-                         [pr.callback("terminal_cost")(xs_sym, r_sym, th_sym)])
-        f_other += vf(X[:, N], R[:, N], th)
-    if pr.time_cost:
-        f_other += pr.time_cost * T_total
-    res = []
-    if pr.stage_residual is not None:
-        rf = ca.Function("res", [xs_sym, u_sym, r_sym, th_sym],
-                         [ca.SX(pr.callback("stage_residual")(xs_sym, u_sym, r_sym, th_sym))])
-        stage_res = rf.map(N)(X[:, :N], U, R[:, :N], th)
-        res.append(ca.vec(stage_res * ca.repmat(ca.sqrt(dt), stage_res.size1(), 1 if ft else N)))
-    if pr.terminal_residual is not None:
-        rN = ca.Function("resN", [xs_sym, r_sym, th_sym],
-                         [ca.SX(pr.callback("terminal_residual")(xs_sym, r_sym, th_sym))])
-        res.append(rN(X[:, N], R[:, N], th))
-    residual = ca.vertcat(*res) if res else ca.MX(0, 1)
+    f_other, residual = _cost(pr, X, U, R, th, dt, T_total)
     f = 0.5 * ca.sumsqr(residual) + f_other
 
     # The layout, and the bounds on w and g.
@@ -457,6 +428,38 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
         residual_size=int(residual.numel()), explicit_jac_g=jac_g,
         bounded_substeps=_frozen(sub_bounded, int),
     )
+
+
+def _sx_function(name: str, callback, *sizes: int) -> ca.Function:
+    """A problem callback of vectors of ``sizes`` as an SX Function (mapped over stages)."""
+    syms = [ca.SX.sym(f"a{i}", n) for i, n in enumerate(sizes)]
+    return ca.Function(name, syms, [ca.SX(callback(*syms))])
+
+
+def _cost(pr: Problem, X, U, R, th, dt, T_total) -> tuple[ca.MX, ca.MX]:
+    """``f_other`` and the residual of ``f = 1/2 |res|^2 + f_other``: the stage terms
+    integrated over the intervals (``dt`` one value, or one per stage with free time)."""
+    m, N, ft = pr.model, pr.intervals, pr.free_time
+    nx, nu, nr, nth = m.nx, m.nu, pr.n_ref, pr.n_param
+    stages = (X[:, :N], U, R[:, :N], th)
+    f_other = ca.MX(0)
+    if pr.stage_cost is not None:
+        stage = _sx_function("l", pr.callback("stage_cost"), nx, nu, nr, nth).map(N)(*stages)
+        f_other += ca.sum2(dt * stage) if ft else dt * ca.sum2(stage)
+    if pr.terminal_cost is not None:
+        f_other += _sx_function("V", pr.callback("terminal_cost"), nx, nr, nth)(
+            X[:, N], R[:, N], th)
+    if pr.time_cost:
+        f_other += pr.time_cost * T_total
+    res = []
+    if pr.stage_residual is not None:
+        stage_res = _sx_function("res", pr.callback("stage_residual"), nx, nu, nr,
+                                 nth).map(N)(*stages)
+        res.append(ca.vec(stage_res * ca.repmat(ca.sqrt(dt), stage_res.size1(), 1 if ft else N)))
+    if pr.terminal_residual is not None:
+        res.append(_sx_function("resN", pr.callback("terminal_residual"), nx, nr, nth)(
+            X[:, N], R[:, N], th))
+    return f_other, ca.vertcat(*res) if res else ca.MX(0, 1)
 
 
 def _nlp_bounds(pr: Problem, method: MultipleShooting, x_index, u_index, t_index, lbx, ubx,

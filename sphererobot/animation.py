@@ -145,27 +145,20 @@ class Scene:
     follow: bool
 
 
-def scene(trajectory: Trajectory, times: np.ndarray, *, size: int = 720, dpi: float = 120,
-          view: Literal["auto", "fixed", "follow"] = "auto") -> Scene:
-    """Build the figure of an animation of ``trajectory`` at ``times`` [s] (see :func:`animate`).
-
-    The figure is ``size`` x ``size`` pixels at ``dpi``.
-    """
-    if int(size) != size or size < 200:
-        raise ValueError(f"size={size!r} must be an integer >= 200 [pixels]")
-    _check_positive("dpi", dpi)
+def _frames(trajectory: Trajectory, times: np.ndarray):
+    """Per frame: the rotation (n, 3, 3), the masses (n, xyz, mass) and the centre (n, 3)."""
     robot = SphereRobot(trajectory.params, trajectory.orientation)
-    R = trajectory.params.radius
     X = _states_at(trajectory, robot, times)
     n = times.size
     rot = np.asarray(robot.rotation.map(n)(X.T), dtype=float).reshape(3, n, 3).transpose(1, 0, 2)
     masses = np.asarray(robot.mass_positions.map(n)(X.T), dtype=float)
-    masses = masses.reshape(3, n, 4).transpose(1, 0, 2)  # (frame, xyz, mass)
+    masses = masses.reshape(3, n, 4).transpose(1, 0, 2)
     centre = np.column_stack([X[:, robot.index("x")], X[:, robot.index("y")], np.zeros(n)])
-    circles = _great_circles()
-    path_all = trajectory.position
-    upto = np.searchsorted(trajectory.t, times, side="right")
+    return rot, masses, centre
 
+
+def _figure(size: int, dpi: float):
+    """The figure and its 3-D axes, styled: few ticks, no panes, labels in metres."""
     fig = plt.figure(figsize=(size / dpi, size / dpi), dpi=dpi)
     ax = fig.add_axes((0.0, 0.1, 0.95, 0.86), projection="3d")
     ax.computed_zorder = False  # our order: floor, path, shell, rails, masses (small on top)
@@ -178,6 +171,24 @@ def scene(trajectory: Trajectory, times: np.ndarray, *, size: int = 720, dpi: fl
     ax.set_ylabel("y [m]", fontsize=9, labelpad=2)
     ax.set_zlabel("z [m]", fontsize=9, labelpad=0)
     ax.grid(False)
+    return fig, ax
+
+
+def scene(trajectory: Trajectory, times: np.ndarray, *, size: int = 720, dpi: float = 120,
+          view: Literal["auto", "fixed", "follow"] = "auto") -> Scene:
+    """Build the figure of an animation of ``trajectory`` at ``times`` [s] (see :func:`animate`).
+
+    The figure is ``size`` x ``size`` pixels at ``dpi``.
+    """
+    if int(size) != size or size < 200:
+        raise ValueError(f"size={size!r} must be an integer >= 200 [pixels]")
+    _check_positive("dpi", dpi)
+    R = trajectory.params.radius
+    rot, masses, centre = _frames(trajectory, times)
+    circles = _great_circles()
+    path_all = trajectory.position
+    upto = np.searchsorted(trajectory.t, times, side="right")
+    fig, ax = _figure(size, dpi)
 
     pts = [path_all, centre[:, :2]]
     ref_line = None

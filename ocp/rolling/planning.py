@@ -676,11 +676,32 @@ def build_planner(robot: SphereRobot, task: RollTask, solver: str = "ipopt") -> 
     lbx, ubx = np.full(nx, -np.inf), np.full(nx, np.inf)
     lbx[robot.rail_indices], ubx[robot.rail_indices] = lo, hi
     tl = task.torque_limit if task.torque_limit is not None else p.torque_limit
+    residual, terminal = _roll_cost(robot, task)
+    start = rest_state(robot, rail_range=(lo, hi))[[robot.index("x"), robot.index("y")]]
+    wp_nodes = _waypoint_nodes(start, task.waypoints, np.asarray(task.end_point), N) \
+        if task.waypoints else []
+    path_fn, lbg, ubg, sub_fn = _path_rows(robot, task, wp_nodes)
+    problem = Problem(
+        model=robot, horizon=task.horizon, intervals=N, lbx=lbx, ubx=ubx,
+        lbu=np.full(4, -tl), ubu=np.full(4, tl), stage_residual=residual,
+        terminal_constraints=terminal, path_constraints=path_fn, lbg=lbg, ubg=ubg,
+        substep_constraints=sub_fn,
+        n_ref=2 if task.path is not None else 0, free_time=task.minimum_time,
+        time_bounds=(0.1, task.max_horizon), time_cost=1.0 if task.minimum_time else 0.0,
+    )
+    tr = transcribe(problem, MultipleShooting(substeps=task.substeps, **method))
+    built = build_solver(tr, options)
+    return Planner(robot=robot, task=task, solver_name=solver, transcription=tr, solver=built,
+                   waypoint_nodes=tuple(wp_nodes))
+
+
+def _roll_cost(robot: SphereRobot, task: RollTask):
+    """The stage residual ``(x, u, r)`` (cost ``1/2 |res|^2``: the integral of sum tau_i^2
+    and the regularisers) and the terminal constraints ``(x, r, theta)`` of a roll."""
     vel = _velocity_indices(robot)
     ix, iy = robot.index("x"), robot.index("y")
     target = np.asarray(task.end_point)
     sq_v = math.sqrt(2 * task.velocity_weight)
-    # Cost integral of sum tau_i^2 (+ regularisers), written as 1/2 |res|^2 for Gauss-Newton.
     tau_w = 1e-2 if task.minimum_time else 1.0
 
     def residual(x, u, r):
@@ -705,9 +726,14 @@ def build_planner(robot: SphereRobot, task: RollTask, solver: str = "ipopt") -> 
             parts.append(qt[0] * q[1:4] - q[0] * qt[1:4] - ca.cross(ca.DM(qt[1:4]), q[1:4]))
         return ca.vertcat(*parts)
 
-    start = rest_state(robot, rail_range=(lo, hi))[[ix, iy]]
-    wp_nodes = _waypoint_nodes(start, task.waypoints, target, N) if task.waypoints else []
-    path_fn, lbg, ubg = None, None, None
+    return residual, terminal
+
+
+def _path_rows(robot: SphereRobot, task: RollTask, wp_nodes):
+    """The node-wise rows of a roll (waypoints, no slip, obstacles) as ``path_fn(x, u, r,
+    theta), lbg, ubg`` (``None`` without any) and the obstacles at the RK4 sub-steps."""
+    N, p = task.intervals, robot.params
+    ix, iy = robot.index("x"), robot.index("y")
     rows_lo, rows_hi, fns = [], [], []
     if wp_nodes:
         lo_w, hi_w = np.full((N, 2), -np.inf), np.full((N, 2), np.inf)
@@ -730,7 +756,7 @@ def build_planner(robot: SphereRobot, task: RollTask, solver: str = "ipopt") -> 
         rows_hi.append(np.full((N, 2), np.inf))
     sub_fn = None
     if task.obstacles:
-        check_clear(task.obstacles, target, p.radius, task.obstacle_margin, "target")
+        check_clear(task.obstacles, task.end_point, p.radius, task.obstacle_margin, "target")
 
         def sub_fn(x, theta):
             return obstacle_rows(task.obstacles, x[ix], x[iy],
@@ -739,21 +765,12 @@ def build_planner(robot: SphereRobot, task: RollTask, solver: str = "ipopt") -> 
         fns.append(lambda x, u, theta: sub_fn(x, theta))
         rows_lo.append(np.zeros((N, len(task.obstacles))))
         rows_hi.append(np.full((N, len(task.obstacles)), np.inf))
-    if fns:
-        def path_fn(x, u, r, theta):
-            return ca.vertcat(*[fn(x, u, theta) for fn in fns])
-        lbg, ubg = np.hstack(rows_lo), np.hstack(rows_hi)
-    problem = Problem(
-        model=robot, horizon=task.horizon, intervals=N, lbx=lbx, ubx=ubx,
-        lbu=np.full(4, -tl), ubu=np.full(4, tl), stage_residual=residual,
-        terminal_constraints=terminal, path_constraints=path_fn, lbg=lbg, ubg=ubg,
-        substep_constraints=sub_fn,
-        n_ref=2 if task.path is not None else 0, free_time=task.minimum_time,
-        time_bounds=(0.1, task.max_horizon), time_cost=1.0 if task.minimum_time else 0.0,
-    )
-    tr = transcribe(problem, MultipleShooting(substeps=task.substeps, **method))
-    built = build_solver(tr, options)
-    return Planner(robot=robot, task=task, solver_name=solver, transcription=tr, solver=built,
-                   waypoint_nodes=tuple(wp_nodes))
+    if not fns:
+        return None, None, None, sub_fn
+
+    def path_fn(x, u, r, theta):
+        return ca.vertcat(*[fn(x, u, theta) for fn in fns])
+
+    return path_fn, np.hstack(rows_lo), np.hstack(rows_hi), sub_fn
 
 
