@@ -20,6 +20,8 @@ nonlinear function of the state, by a heavy terminal cost.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import itertools
 import math
 import statistics
 import time
@@ -38,6 +40,8 @@ from ocp.rolling.planning import (
     replay,
     rest_state,
 )
+from ocp.solvers import build_solver
+from ocp.transcription import MultipleShooting, transcribe
 from sphererobot import RobotParams, SphereRobot
 
 # The reference problem of issue 4, kept as it was: 1 mm from the rail's near end (the
@@ -50,9 +54,20 @@ MAX_ITER = 300  # as our planner's
 COM_WEIGHT = 1e4  # terminal cost weight on the centre-of-mass offset for do-mpc [1/m^2]
 
 
-def bench_solver(robot: SphereRobot, name: str, repeats: int) -> dict:
+def variant_planner(robot: SphereRobot, mu_strategy: str, vectorised: bool):
+    """The default set-up with the barrier update and the NLP Jacobian of a variant."""
+    planner = build_planner(robot, TASK, "ipopt")
+    tr = transcribe(planner.transcription.problem,
+                    MultipleShooting(substeps=TASK.substeps, compiled=True,
+                                     vectorised=vectorised))
+    options = dataclasses.replace(planner.solver.options, mu_strategy=mu_strategy,
+                                  retry_monotone=mu_strategy == "adaptive")
+    return dataclasses.replace(planner, transcription=tr, solver=build_solver(tr, options))
+
+
+def bench_solver(robot: SphereRobot, name: str, repeats: int, build=None) -> dict:
     t0 = time.perf_counter()
-    planner = build_planner(robot, TASK, name)
+    planner = build_planner(robot, TASK, name) if build is None else build()
     build_s = time.perf_counter() - t0
     cold = [planner.solve() for _ in range(repeats)]
     plan = cold[-1]
@@ -199,6 +214,15 @@ def main() -> None:
         row = bench_solver(robot, name, args.repeats)
         rows.append(row)
         _print_row(row)
+    print("\nvariants of the default set-up (issue 12): barrier update x NLP Jacobian")
+    for mu, vec in itertools.product(("monotone", "adaptive"), (False, True)):
+        row = bench_solver(robot, "ipopt", args.repeats,
+                           build=lambda mu=mu, vec=vec: variant_planner(robot, mu, vec))
+        row["solver"] = f"{mu[:4]}+{'vec' if vec else 'scal'}"
+        _print_row(row)
+    print("mono/adap: IPOPT's monotone / adaptive barrier update (adaptive retried monotone on "
+          "failure); scal/vec: the stage Jacobians mapped one by one / four per vector in one "
+          "call. The default is adap+vec.")
     guess = None
     if args.do_mpc_guess == "ours":
         planner = build_planner(robot, TASK, "ipopt")

@@ -6,17 +6,18 @@ CasADi writes one scalar C statement per SX instruction. The stage linearisation
 the price of one. Only the operations the model parts use are translated; another one raises
 ValueError, and the caller falls back to CasADi's scalar code.
 
-Two users: the condensed real-time iteration (:mod:`ocp.rti_c`) calls :func:`simd_source`'s
-function from its own C, and :func:`mapped_source` wraps it as a CasADi external Function
-evaluated on N stages (the planner's NLP Jacobian, :mod:`ocp.transcription`).
+:func:`simd_units` writes the vector function in translation units compiled side by side.
+Two users: the condensed real-time iteration (:mod:`ocp.rti_c`) calls it from its own C, and
+:func:`mapped_source` wraps it as a CasADi external Function evaluated on N stages (the
+planner's NLP Jacobian, :mod:`ocp.transcription`).
 """
 
 from __future__ import annotations
 
 import casadi as ca
 
-__all__ = ["HIDDEN", "LANES", "PRELUDE", "mapped_reference", "mapped_source", "simd_source",
-           "simd_units", "work_size"]
+__all__ = ["HIDDEN", "LANES", "PRELUDE", "mapped_reference", "mapped_source", "simd_units",
+           "work_size"]
 
 LANES = 4
 
@@ -29,36 +30,6 @@ _UNARY_FN = {ca.OP_SQRT: "sqrt", ca.OP_SIN: "sin", ca.OP_COS: "cos", ca.OP_TAN: 
 _BINARY_FN = {ca.OP_POW: "pow", ca.OP_CONSTPOW: "pow", ca.OP_FMIN: "fmin", ca.OP_FMAX: "fmax",
               ca.OP_ATAN2: "atan2", ca.OP_LT: "rti_lt", ca.OP_LE: "rti_le", ca.OP_EQ: "rti_eq",
               ca.OP_NE: "rti_ne", ca.OP_IF_ELSE_ZERO: "rti_if_else_zero"}
-
-
-def simd_source(fn: ca.Function, name: str, chunk: int = 4000) -> str:
-    """``static void name(const rti_v** arg, rti_v** res, rti_v* w)``: ``fn`` on ``LANES``
-    lanes, with ``w`` a work array of :func:`work_size` vectors.
-
-    ``arg[i][j]`` holds non-zero j of input i for every lane; outputs likewise (dense
-    outputs are all written). Needs :data:`PRELUDE` before. The statements are split into
-    functions of ``chunk`` instructions: GCC's time grows faster than linearly with the size
-    of a function (one function of 79 k statements took 79 s at -O1).
-    """
-    if not fn.is_a("SXFunction"):
-        raise ValueError(f"{fn.name()} is not an SX Function")
-    parts, body = [], []
-
-    def close():
-        k = len(parts)
-        parts.append(f"static void {name}_{k}(const rti_v** arg, rti_v** res, "
-                     f"rti_v* restrict w) {{\n" + "\n".join(body) + "\n}\n")
-        body.clear()
-
-    for k in range(fn.n_instructions()):
-        body.append(_statement(fn, k))
-        if len(body) >= chunk:
-            close()
-    if body or not parts:
-        close()
-    calls = "\n".join(f"  {name}_{k}(arg, res, w);" for k in range(len(parts)))
-    return "".join(parts) + (f"static void {name}(const rti_v** arg, rti_v** res, "
-                             f"rti_v* w) {{\n{calls}\n}}\n")
 
 
 def work_size(fn: ca.Function) -> int:
@@ -202,8 +173,15 @@ HIDDEN = '__attribute__((visibility("hidden")))'
 
 
 def simd_units(fn: ca.Function, name: str, units: int = 2, chunk: int = 4000) -> list[str]:
-    """:func:`simd_source`'s function ``name`` (not static: hidden in the library) split into
-    ``units`` translation units of about equal size, each with :data:`PRELUDE`."""
+    """``void name(const rti_v** arg, rti_v** res, rti_v* w)``: ``fn`` on :data:`LANES` lanes,
+    with ``w`` a work array of :func:`work_size` vectors, in ``units`` translation units of
+    about equal size, each with :data:`PRELUDE`.
+
+    ``arg[i][j]`` holds non-zero j of input i for every lane; outputs likewise (dense outputs
+    are all written). The statements are split into functions of ``chunk`` instructions
+    (hidden in the library): GCC's time grows faster than linearly with the size of a function
+    (one function of 79 k statements took 79 s at -O1).
+    """
     if not fn.is_a("SXFunction"):
         raise ValueError(f"{fn.name()} is not an SX Function")
     n = fn.n_instructions()

@@ -45,6 +45,7 @@ def test_model__without_dynamics_raises() -> None:
 @pytest.mark.parametrize(("factory", "kwargs", "match"), [
     (ocp.MultipleShooting, {"integrator": "euler"}, "integrator='euler'.*rk4"),
     (ocp.MultipleShooting, {"substeps": 0}, "substeps=0"),
+    (ocp.MultipleShooting, {"vectorised": 1}, "vectorised=1"),
     (ocp.MultipleShooting, {"integrator": "collocation"}, "expand=True"),
     (ocp.SolverOptions, {"solver": "snopt"}, "solver='snopt'.*ipopt"),
     (ocp.SolverOptions, {"hessian": "bfgs"}, "hessian='bfgs'"),

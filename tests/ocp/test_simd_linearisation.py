@@ -91,18 +91,21 @@ class _Pendulum:
         self.f = _pendulum(erf)
 
 
-@pytest.mark.parametrize("erf", [False, True], ids=["vectorised", "scalar-fallback"])
-def test_nlp_jacobian__equals_casadi_ad_of_g_with_and_without_the_vector_code(erf):
+@pytest.mark.parametrize(("erf", "vectorised"), [(False, True), (True, True), (False, False)],
+                         ids=["vectorised", "scalar-fallback", "scalar-by-option"])
+def test_nlp_jacobian__equals_casadi_ad_of_g_with_and_without_the_vector_code(erf, vectorised):
     """With ``erf`` (no vector form) the transcription falls back to the scalar compiled
-    Jacobian; both must give CasADi's AD of the NLP's constraints (with the state bounds at
-    the inner sub-steps and a path constraint, whose rows the placement also fills)."""
+    Jacobian, as it does with ``vectorised=False``; all must give CasADi's AD of the NLP's
+    constraints (with the state bounds at the inner sub-steps and a path constraint, whose
+    rows the placement also fills)."""
     problem = ocp.Problem(
         model=_Pendulum(erf), horizon=1.0, intervals=6, lbx=[-2.0, -np.inf, -1.0],
         ubx=[2.0, np.inf, 1.0], lbu=[-3.0, -3.0], ubu=[3.0, 3.0],
         stage_residual=lambda x, u, r: ca.vertcat(u, x[1]),
         path_constraints=lambda x, u, r: x[0] * u[1], lbg=[-1.0], ubg=[1.0],
         terminal_constraints=lambda x, r: x[0:2])
-    tr = ocp.transcribe(problem, ocp.MultipleShooting(substeps=3, compiled=True))
+    tr = ocp.transcribe(problem, ocp.MultipleShooting(substeps=3, compiled=True,
+                                                      vectorised=vectorised))
     rng = np.random.default_rng(1)
     w, p = rng.normal(size=tr.nw), rng.normal(size=tr.np)
     g, ours = tr.jac_g_function(w, p)
