@@ -11,7 +11,7 @@ import pytest
 
 from ocp.examples import DoubleIntegrator
 from ocp.problem import Problem
-from ocp.rolling.planning import RollTask, build_planner
+from ocp.rolling.planning import RollTask, build_planner, holding_slope
 from ocp.rolling.terrain import Obstacle, clearance, load_obstacles
 from ocp.solvers import SolverOptions, build_solver
 from ocp.transcription import MultipleShooting, transcribe
@@ -180,6 +180,11 @@ def test_cli__plan_on_a_slope_too_steep_exits_1_with_the_bound_and_writes_its_fi
     assert run(["plan", "--to", "1,0", "--slope", "10,45", "--out", str(out)],
                extra=commands()) == 1
     err = capsys.readouterr().err
-    assert "steeper than this design can hold" in err and "8.28 deg" in err
+    # asin(delta / R) with the masses 1 % of the span from the stops (the plan's default).
+    p = RobotParams.paper()
+    span = p.rail_max - p.rail_min
+    bound = holding_slope(p, (p.rail_min + 0.01 * span, p.rail_max - 0.01 * span))
+    assert "steeper than this design can hold" in err and f"{bound:.3g} deg" in err
+    assert bound == pytest.approx(8.13, abs=0.01)
     data = json.loads((out / "plan.json").read_text())
     assert data["outcome"] == "infeasible" and data["floor"]["heading_deg"] == 45.0
