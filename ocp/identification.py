@@ -186,31 +186,112 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
         ys_pred.append((_compiled(hf, compiled).map(K), np.where(np.isfinite(yv), yv, 0.0),
                         np.isfinite(yv) / m.std))
         masks[m.name] = np.isfinite(yv)
-    dts_v = np.diff(t)
+    fit = _Fit(step, ys_pred, p0, D, u, np.diff(t), nx, int(segment))
+    S, nzs = fit.S, fit.nzs
 
-    def evaluate(X, theta):
+    X = xg.copy()
+    theta = np.zeros(nth)
+    t0 = time.perf_counter()
+    status, converged, it = "max_iter", False, 0
+    for it in range(1, max_iter + 1):
+        M, b, C, d, phi, c, g, cost, _ = fit.linearised(X, theta)
+        try:
+            z = fit.solve_kkt(M, b, C, d)
+        except np.linalg.LinAlgError as exc:
+            status = f"singular normal matrix ({exc}): the parameters are not identifiable " \
+                "from this log"
+            break
+        dX, dth = np.einsum("kxz,z->kx", phi, z) + c, z[S * nx:]
+        if float(np.abs(dth).max()) < tol and np.abs(g).max() < math.sqrt(tol):
+            X, theta = X + dX, theta + dth
+            converged, status = True, "converged"
+            log.info("identification iteration %d: converged, cost %.6g", it, 0.5 * cost)
+            break
+        # Backtracking on an exact-penalty merit: a full step far from the solution (a model
+        # that cannot fit the log) can diverge.
+        m0 = 0.5 * cost + PENALTY * float(np.abs(g).sum())
+        alpha = 1.0
+        for _ in range(12):
+            mt = fit.merit(X + alpha * dX, theta + alpha * dth)
+            if np.isfinite(mt) and mt <= m0 * (1 + 1e-9):
+                break
+            alpha *= 0.5
+        else:
+            status = "no descent along the Gauss-Newton step (line search failed)"
+            break
+        X, theta = X + alpha * dX, theta + alpha * dth
+        step_size = float(np.abs(alpha * dth).max())
+        log.info("identification iteration %d: cost %.6g, max defect %.3g, parameter step "
+                 "%.3g (alpha %.3g)", it, 0.5 * cost, np.abs(g).max(), step_size, alpha)
+    M, b, C, d, phi, c, g, cost, meas = fit.linearised(X, theta)
+    try:
+        n_all = nzs + C.shape[0]
+        e = np.zeros((n_all, nth))
+        e[S * nx:nzs] = np.eye(nth)
+        cov = fit.solve_kkt(M, b, C, d, rhs_extra=e)[S * nx:nzs]
+        theta_std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    except np.linalg.LinAlgError:
+        theta_std = np.full(nth, np.inf)
+    rv = np.concatenate([r.ravel() for r, _, _ in meas])
+    gv = g.ravel()
+    start = 0
+    for m in measurements:
+        rows[m.name] = (start, m.std.size)
+        start += m.std.size * K
+    w = np.concatenate([X.ravel(), theta])
+    lead = np.abs(D).argmax(axis=0)
+    scale = D[lead, np.arange(nth)]
+    n_meas = int(sum(mk.sum() for mk in masks.values()))
+    residuals = {}
+    for m in measurements:
+        s0, ny = rows[m.name]
+        rr = rv[s0:s0 + ny * K].reshape(K, ny)
+        residuals[m.name] = np.where(masks[m.name], rr, np.nan)
+    return FitResult(
+        names=tuple(names), estimate=p0[lead] + scale * theta, std=np.abs(scale) * theta_std,
+        initial=p0[lead], p=p0 + D @ theta, x=w[:-nth].reshape(K + 1, nx),
+        residuals=residuals, residual_rms=float(np.sqrt(rv @ rv / max(n_meas, 1))),
+        max_defect=float(np.abs(gv).max()), iterations=it, converged=converged,
+        status=status, solve_time_s=time.perf_counter() - t0)
+
+
+class _Fit:
+    """The multiple-shooting least squares of :func:`fit_parameters` on one log: its
+    evaluation node by node, the condensed Gauss-Newton step, the merit and the KKT solve.
+
+    ``step`` and each ``ys_pred[i][0]`` are the compiled step and measurement Functions mapped
+    over the log's K intervals; ``ys_pred[i][1:]`` the readings (NaN as 0) and their weights
+    (0 where the sensor took no sample).
+    """
+
+    def __init__(self, step, ys_pred, p0, D, u, dts, nx: int, segment: int):
+        self.step, self.ys_pred, self.p0, self.D, self.u, self.dts = step, ys_pred, p0, D, u, dts
+        self.K, self.nx, self.nth = u.shape[0], nx, D.shape[1]
+        self.bounds = list(range(0, self.K, segment)) + [self.K]
+        self.S = len(self.bounds) - 1
+        self.nzs = self.S * nx + self.nth  # the segments' first nodes, then the parameters
+
+    def evaluate(self, X, theta):
         """Defects and residuals with their Jacobian blocks, node by node."""
-        p = p0 + D @ theta
+        K, nx, D = self.K, self.nx, self.D
+        p = self.p0 + D @ theta
         P = np.repeat(p[:, None], K, axis=1)
-        xf_, ax, ap = (np.asarray(v) for v in step(X[:-1].T, u.T, dts_v[None, :], P))
+        u = self.u
+        xf_, ax, ap = (np.asarray(v) for v in self.step(X[:-1].T, u.T, self.dts[None, :], P))
         g = X[1:] - xf_.T  # (K, nx)
         ax = ax.reshape(nx, nx, K, order="F").transpose(2, 0, 1)
-        ap = ap.reshape(nx, p0.size, K, order="F").transpose(2, 0, 1) @ D
+        ap = ap.reshape(nx, p.size, K, order="F").transpose(2, 0, 1) @ D
         meas = []
-        for hf, yv, wt in ys_pred:
+        for hf, yv, wt in self.ys_pred:
             ny = yv.shape[1]
             hv, hx, hp = (np.asarray(v) for v in hf(X[1:].T, u.T, P))
             r = (hv.T - yv) * wt
             hx = hx.reshape(ny, nx, K, order="F").transpose(2, 0, 1) * wt[:, :, None]
-            hp = (hp.reshape(ny, p0.size, K, order="F").transpose(2, 0, 1) @ D) * wt[:, :, None]
+            hp = (hp.reshape(ny, p.size, K, order="F").transpose(2, 0, 1) @ D) * wt[:, :, None]
             meas.append((r, hx, hp))
         return g, ax, ap, meas
 
-    bounds = list(range(0, K, segment)) + [K]
-    S = len(bounds) - 1
-    nzs = S * nx + nth  # the segments' first nodes, then the parameters
-
-    def gauss_newton_step(X, theta):
+    def linearised(self, X, theta):
         """The linearised problem condensed segment by segment.
 
         Within a segment the linearised defects ``dx_{k+1} = A_k dx_k + B_k dtheta - g_k``
@@ -220,7 +301,8 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
         the whole log at once loses the sensitivities of unstable modes); the KKT matrix is
         small and dense. The step is the lifted problem's Gauss-Newton step.
         """
-        g, ax, ap, meas = evaluate(X, theta)
+        K, nx, S, nzs, bounds = self.K, self.nx, self.S, self.nzs, self.bounds
+        g, ax, ap, meas = self.evaluate(X, theta)
         phi = np.zeros((K + 1, nx, nzs))
         c = np.zeros((K + 1, nx))
         cons_a, cons_b = [], []
@@ -257,13 +339,16 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
         d = np.array(cons_b).reshape(-1)
         return M, b, C, d, phi, c, g, cost, meas
 
-    def merit(X, theta) -> float:
+    def merit(self, X, theta) -> float:
+        """Half the squared residuals plus the exact penalty on the defects."""
         with np.errstate(all="ignore"):
-            g, _, _, meas = evaluate(X, theta)
+            g, _, _, meas = self.evaluate(X, theta)
             return 0.5 * sum(float(np.sum(r * r)) for r, _, _ in meas) + PENALTY * float(
                 np.abs(g).sum())
 
-    def solve_kkt(M, b, C, d, rhs_extra=None):
+    def solve_kkt(self, M, b, C, d, rhs_extra=None):
+        """The step (or, with ``rhs_extra``, the KKT matrix's solve of those columns)."""
+        S, nx, nzs = self.S, self.nx, self.nzs
         Md = M.copy()
         # Directions no reading sees (position and heading of a rolling robot without a
         # position fix) stay where the guess has them instead of making M singular.
@@ -273,71 +358,6 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
         if rhs_extra is not None:
             return np.linalg.solve(kkt, rhs_extra)
         return np.linalg.solve(kkt, np.concatenate([-b, d]))[:nzs]
-
-    X = xg.copy()
-    theta = np.zeros(nth)
-    t0 = time.perf_counter()
-    status, converged, it = "max_iter", False, 0
-    for it in range(1, max_iter + 1):
-        M, b, C, d, phi, c, g, cost, _ = gauss_newton_step(X, theta)
-        try:
-            z = solve_kkt(M, b, C, d)
-        except np.linalg.LinAlgError as exc:
-            status = f"singular normal matrix ({exc}): the parameters are not identifiable " \
-                "from this log"
-            break
-        dX, dth = np.einsum("kxz,z->kx", phi, z) + c, z[S * nx:]
-        if float(np.abs(dth).max()) < tol and np.abs(g).max() < math.sqrt(tol):
-            X, theta = X + dX, theta + dth
-            converged, status = True, "converged"
-            log.info("identification iteration %d: converged, cost %.6g", it, 0.5 * cost)
-            break
-        # Backtracking on an exact-penalty merit: a full step far from the solution (a model
-        # that cannot fit the log) can diverge.
-        m0 = 0.5 * cost + PENALTY * float(np.abs(g).sum())
-        alpha = 1.0
-        for _ in range(12):
-            mt = merit(X + alpha * dX, theta + alpha * dth)
-            if np.isfinite(mt) and mt <= m0 * (1 + 1e-9):
-                break
-            alpha *= 0.5
-        else:
-            status = "no descent along the Gauss-Newton step (line search failed)"
-            break
-        X, theta = X + alpha * dX, theta + alpha * dth
-        step_size = float(np.abs(alpha * dth).max())
-        log.info("identification iteration %d: cost %.6g, max defect %.3g, parameter step "
-                 "%.3g (alpha %.3g)", it, 0.5 * cost, np.abs(g).max(), step_size, alpha)
-    M, b, C, d, phi, c, g, cost, meas = gauss_newton_step(X, theta)
-    try:
-        n_all = nzs + C.shape[0]
-        e = np.zeros((n_all, nth))
-        e[S * nx:nzs] = np.eye(nth)
-        cov = solve_kkt(M, b, C, d, rhs_extra=e)[S * nx:nzs]
-        theta_std = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    except np.linalg.LinAlgError:
-        theta_std = np.full(nth, np.inf)
-    rv = np.concatenate([r.ravel() for r, _, _ in meas])
-    gv = g.ravel()
-    start = 0
-    for m in measurements:
-        rows[m.name] = (start, m.std.size)
-        start += m.std.size * K
-    w = np.concatenate([X.ravel(), theta])
-    lead = np.abs(D).argmax(axis=0)
-    scale = D[lead, np.arange(nth)]
-    n_meas = int(sum(mk.sum() for mk in masks.values()))
-    residuals = {}
-    for m in measurements:
-        s0, ny = rows[m.name]
-        rr = rv[s0:s0 + ny * K].reshape(K, ny)
-        residuals[m.name] = np.where(masks[m.name], rr, np.nan)
-    return FitResult(
-        names=tuple(names), estimate=p0[lead] + scale * theta, std=np.abs(scale) * theta_std,
-        initial=p0[lead], p=p0 + D @ theta, x=w[:-nth].reshape(K + 1, nx),
-        residuals=residuals, residual_rms=float(np.sqrt(rv @ rv / max(n_meas, 1))),
-        max_defect=float(np.abs(gv).max()), iterations=it, converged=converged,
-        status=status, solve_time_s=time.perf_counter() - t0)
 
 
 #: Relative Levenberg damping of the first node's block: directions that no reading sees (the
