@@ -29,7 +29,6 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 
 import numpy as np  # noqa: E402
 
-from ocp.closed_loop import run_loop  # noqa: E402
 from ocp.rolling import RollTask, build_planner, replay  # noqa: E402
 from ocp.rolling.planning import rest_state  # noqa: E402
 from ocp.rolling.references import (  # noqa: E402
@@ -38,7 +37,12 @@ from ocp.rolling.references import (  # noqa: E402
     circle,
     figure_eight,
 )
-from ocp.rolling.tracking import Tracker, TrackingSpec, build_tracker  # noqa: E402
+from ocp.rolling.tracking import (  # noqa: E402
+    Tracker,
+    TrackingSpec,
+    build_tracker,
+    run_tracking_loop,
+)
 from sphererobot import RobotParams, SphereRobot  # noqa: E402
 from sphererobot.mujoco import MujocoPlant, replay_mujoco  # noqa: E402
 from sphererobot.plant import Plant  # noqa: E402
@@ -50,12 +54,9 @@ PUSH_DURATION = 0.2  # [s]
 def closed_loop(tracker: Tracker, reference: PathReference, plant, duration: float,
                 push=None) -> dict:
     """The tracker on ``plant``: error, positions, failures, wall time per period."""
-    robot, spec = tracker.robot, tracker.spec
+    robot = tracker.robot
     x0 = rest_state(robot, rail_range=tracker.rail_range)
     plant.reset()
-    tracker.controller.reset()
-    tracker.warm_up(x0, reference)
-    tl = spec.torque_limit if spec.torque_limit is not None else robot.params.torque_limit
     plant_time = []
 
     def plant_step(x, u, t, dt):
@@ -65,11 +66,10 @@ def closed_loop(tracker: Tracker, reference: PathReference, plant, duration: flo
         plant_time.append(time.perf_counter() - t0)
         return out
 
-    loop = run_loop(
-        x0=x0, steps=int(round(duration / spec.dt)), dt=spec.dt,
-        control=lambda k, t, y: tracker.controller.step(y, tracker.refs(reference, t)),
-        plant=plant_step, measure=lambda x: np.array(x, dtype=float),
-        saturate=lambda u: np.clip(u, -tl, tl))
+    loop = run_tracking_loop(
+        tracker, reference, predictor_params=robot.params, x0=x0,
+        steps=int(round(duration / tracker.spec.dt)), plant_step=plant_step,
+        measure=lambda x: np.array(x, dtype=float), label="closed loop", progress=False)
     error = np.linalg.norm(loop.x[:, 4:6] - reference.position(loop.t), axis=1)
     return {"position": loop.x[:, 4:6], "rms_m": float(np.sqrt(np.mean(error**2))),
             "max_m": float(error.max()), "failures": int(np.sum(~loop.success)),

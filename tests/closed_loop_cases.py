@@ -1,18 +1,18 @@
 """A closed loop of the robot's tracker on any plant with the Plant interface (for the tests).
 
-``ocp.rolling.tracking.track`` builds its own Plant; this drives the same loop
-(``ocp.closed_loop.run_loop``, the tracker's RTI step and references, no noise) on a plant
-handed in, so one controller can run against the Plant and MuJoCo alike.
+The tracker's own loop (``ocp.rolling.tracking.run_tracking_loop``: the lock, warm-up, RTI
+step with the predictor's parameters and saturation; no noise) on a plant handed in, so one
+controller can run against the Plant and MuJoCo alike, with a push.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ocp.closed_loop import LoopLog, run_loop
+from ocp.closed_loop import LoopLog
 from ocp.rolling.planning import rest_state
 from ocp.rolling.references import PathReference
-from ocp.rolling.tracking import Tracker
+from ocp.rolling.tracking import Tracker, run_tracking_loop
 
 
 def run_closed_loop(tracker: Tracker, reference: PathReference, plant, duration: float, *,
@@ -22,22 +22,18 @@ def run_closed_loop(tracker: Tracker, reference: PathReference, plant, duration:
 
     ``push`` is ``(t, F_x, F_y)`` [s, N, N], held for ``push_duration`` seconds.
     """
-    robot, spec = tracker.robot, tracker.spec
+    robot = tracker.robot
     x0 = rest_state(robot, rail_range=tracker.rail_range)
     plant.reset()
-    tracker.controller.reset()
-    tracker.warm_up(x0, reference)
-    tl = spec.torque_limit if spec.torque_limit is not None else robot.params.torque_limit
 
     def plant_step(x, u, t, dt):
         pushing = push is not None and push[0] <= t + 1e-9 < push[0] + push_duration
         return plant.step(x, u, dt, (push[1], push[2]) if pushing else (0.0, 0.0))
 
-    loop = run_loop(
-        x0=x0, steps=int(round(duration / spec.dt)), dt=spec.dt,
-        control=lambda k, t, y: tracker.controller.step(y, tracker.refs(reference, t)),
-        plant=plant_step, measure=lambda x: np.array(x, dtype=float),
-        saturate=lambda u: np.clip(u, -tl, tl))
+    loop = run_tracking_loop(
+        tracker, reference, predictor_params=robot.params, x0=x0,
+        steps=int(round(duration / tracker.spec.dt)), plant_step=plant_step,
+        measure=lambda x: np.array(x, dtype=float), label="closed loop", progress=False)
     ix, iy = robot.index("x"), robot.index("y")
     error = np.linalg.norm(loop.x[:, [ix, iy]] - reference.position(loop.t), axis=1)
     return loop, error
