@@ -65,7 +65,8 @@ except ImportError:  # pragma: no cover - Windows: atomic renames still keep the
     fcntl = None
 
 __all__ = ["CompileError", "DEFAULT_FLAGS", "cache_dir", "compile_function", "compile_stats",
-           "load_alias", "reset_compile_stats", "set_cache_app"]
+           "load_alias", "object_files", "reset_compile_stats", "set_cache_app",
+           "shared_library"]
 
 log = logging.getLogger(__name__)
 
@@ -298,8 +299,8 @@ def _build_or_load(fn: ca.Function, entry: _Entry, cc: _Compiler, flags: tuple[s
         log.warning("cached library %s is damaged (%s); rebuilding", entry.lib, damage)
         _count("rebuilt")
     _clean_leftovers(entry.folder)
-    log.info("compiling %s (%d kB of C; once, cached in %s)", name,
-             sum(p.stat().st_size for p in sources) // 1000, entry.folder)
+    if len(sources) == 1:  # several units are announced by _objects, which knows the new ones
+        _announce(name, [(sources[0].stat().st_size, flags)], entry.folder)
     start = time.perf_counter()
     partial = _temp_name(entry.lib)
     try:
@@ -308,7 +309,7 @@ def _build_or_load(fn: ca.Function, entry: _Entry, cc: _Compiler, flags: tuple[s
                                   "-o", str(partial)], capture_output=True, text=True,
                                  errors="replace", check=False)
         else:
-            run = _compile_and_link(cc, flags, sources, entry.folder, partial)
+            run = _compile_and_link(cc, flags, sources, entry.folder, partial, name)
         error = None if run.returncode == 0 else \
             (run.stderr.strip() or run.stdout.strip() or f"exit status {run.returncode}")
         if error is None:
@@ -337,50 +338,151 @@ def _build_or_load(fn: ca.Function, entry: _Entry, cc: _Compiler, flags: tuple[s
 
 
 def _compile_and_link(cc: _Compiler, flags: tuple[str, ...], sources: list[Path],
-                      folder: Path, out: Path) -> subprocess.CompletedProcess:
-    """Object files of ``sources`` (cached in ``folder`` under the key of each source; the
-    missing ones compiled side by side, at most one per core), linked into ``out``. The
-    first failing command's result, or the link's."""
-    tag = _tag(cc, flags)
-    objects, todo = [], []
-    for src in sources:
-        key = hashlib.sha256("\0".join([src.read_text(), tag]).encode()).hexdigest()[:20]
-        obj = _Entry(folder=folder, stem=f"part_{key}")
-        path = obj.lib.with_suffix(".o")
-        objects.append(path)
-        if not _object_trusted(path):
-            todo.append((src, path))
-    width = max(1, min(len(todo), os.cpu_count() or 1))
-    for first in range(0, len(todo), width):
-        batch = []
-        for src, path in todo[first:first + width]:
-            temp = _temp_name(path)
-            batch.append((temp, path, subprocess.Popen(
-                [*cc.command, "-c", "-fPIC", *flags, str(src), "-o", str(temp)],
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, errors="replace")))
-        failed = None
-        for temp, path, proc in batch:
-            stdout, stderr = proc.communicate()
-            if proc.returncode != 0 and failed is None:
-                failed = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
-            if proc.returncode == 0:
-                digest = _sha256(temp, sync=True)
-                temp.replace(path)
-                _write_atomic(Path(f"{path}.sha256"), f"{digest}  {path.name}\n")
-            temp.unlink(missing_ok=True)
-        if failed is not None:
-            return failed
+                      folder: Path, out: Path, name: str) -> subprocess.CompletedProcess:
+    """Object files of ``sources`` (see :func:`_objects`) linked into ``out``; the first
+    failing command's result, or the link's."""
+    objects, failed = _objects(cc, [(src.read_text(), flags) for src in sources], folder,
+                               name)
+    if failed is not None:
+        return failed
     return subprocess.run([*cc.command, "-shared", *map(str, objects), "-o", str(out), "-lm"],
                           capture_output=True, text=True, errors="replace", check=False)
 
 
-def _object_trusted(path: Path) -> bool:
-    """An object file whose recorded SHA-256 matches."""
+def object_files(units: Sequence[tuple[str, tuple[str, ...]]], what: str = "C code"
+                 ) -> list[Path]:
+    """Object files of C translation units, each ``(text, flags)``, from the cache.
+
+    Each object is cached under the key of its text, flags, compiler and machine
+    (``part_<key>.o`` with its SHA-256), so a unit shared by several libraries compiles
+    once; the missing ones are compiled side by side, at most one per core, after one line
+    naming ``what`` and about how long it takes. For C of one's own linked outside CasADi
+    (the condensed RTI of :mod:`ocp.rti_c`).
+
+    Raises
+    ------
+    CompileError
+        If there is no compiler or a unit does not compile (with the compiler's first lines).
+    """
+    cc = _find_compiler()
+    if cc is None:
+        raise CompileError("no C compiler found (set CC, or install gcc, cc or clang)")
+    folder = _writable(cache_dir())
+    objects, failed = _objects(cc, [(text, tuple(flags)) for text, flags in units], folder,
+                               what)
+    if failed is not None:
+        raise CompileError(f"compiling with {cc.path} failed: "
+                           f"{_summary(failed.stderr or failed.stdout or '')}")
+    return objects
+
+
+def shared_library(name: str, objects: Sequence[Path]) -> Path:
+    """The shared library linked from ``objects`` (of :func:`object_files`), from the cache.
+
+    Named ``<name>_<key>.so`` with the key of the objects (whose names are the keys of their
+    sources) and the compiler; linked to a temporary name and renamed into place, its
+    SHA-256 recorded beside it and checked before it is handed out again.
+
+    Raises
+    ------
+    CompileError
+        If there is no compiler or the link fails.
+    """
+    cc = _find_compiler()
+    if cc is None:
+        raise CompileError("no C compiler found (set CC, or install gcc, cc or clang)")
+    folder = _writable(cache_dir())
+    key = hashlib.sha256("\0".join([_tag(cc, ()), *(Path(o).name for o in objects)]).encode()
+                         ).hexdigest()[:20]
+    entry = _Entry(folder=folder, stem=f"{name}_{key}")
+    if _object_trusted(entry.lib):
+        return entry.lib
+    partial = _temp_name(entry.lib)
     try:
-        return path.is_file() and \
-            Path(f"{path}.sha256").read_text().split()[0] == _sha256(path)
-    except (OSError, IndexError):
+        run = subprocess.run([*cc.command, "-shared", *map(str, objects), "-o", str(partial),
+                              "-lm"], capture_output=True, text=True, errors="replace",
+                             check=False)
+        if run.returncode != 0:
+            raise CompileError(f"linking {name} with {cc.path} failed: "
+                               f"{_summary(run.stderr or run.stdout)}")
+        digest = _sha256(partial, sync=True)
+        partial.replace(entry.lib)
+        _write_atomic(entry.manifest, f"{digest}  {entry.lib.name}\n")
+    finally:
+        partial.unlink(missing_ok=True)
+    return entry.lib
+
+
+def _objects(cc: _Compiler, units: list[tuple[str, tuple[str, ...]]], folder: Path,
+             what: str) -> tuple[list[Path], subprocess.CompletedProcess | None]:
+    """The cached object files of ``units`` (text, flags), the missing ones compiled side by
+    side (at most one per core); with the first failing compile's result, else None."""
+    objects, todo = [], []
+    for text, flags in units:
+        key = hashlib.sha256("\0".join([text, _tag(cc, flags)]).encode()).hexdigest()[:20]
+        path = _Entry(folder=folder, stem=f"part_{key}").lib.with_suffix(".o")
+        objects.append(path)
+        if not _object_trusted(path) and all(path != t[2] for t in todo):
+            todo.append((text, flags, path))
+    if todo:
+        _announce(what, [(len(t[0]), t[1]) for t in todo], folder)
+    width = max(1, min(len(todo), os.cpu_count() or 1))
+    with _private_dir("build") as tmp:
+        for first in range(0, len(todo), width):
+            batch = []
+            for text, flags, path in todo[first:first + width]:
+                src = tmp / f"{path.stem}.c"
+                src.write_text(text)
+                temp = _temp_name(path)
+                batch.append((temp, path, time.perf_counter(), subprocess.Popen(
+                    [*cc.command, "-c", "-fPIC", *flags, str(src), "-o", str(temp)],
+                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                    errors="replace")))
+            failed = None
+            for temp, path, start, proc in batch:
+                stdout, stderr = proc.communicate()
+                if proc.returncode != 0 and failed is None:
+                    failed = subprocess.CompletedProcess(proc.args, proc.returncode, stdout,
+                                                         stderr)
+                if proc.returncode == 0:
+                    digest = _sha256(temp, sync=True)
+                    temp.replace(path)
+                    _write_atomic(Path(f"{path}.sha256"), f"{digest}  {path.name}\n")
+                    log.debug("compiled %s in %.1f s", path.name, time.perf_counter() - start)
+                temp.unlink(missing_ok=True)
+            if failed is not None:
+                return objects, failed
+    return objects, None
+
+
+#: About how fast gcc compiles generated straight-line C [bytes/s], by optimisation level
+#: (measured on the robot's code on a 2-core machine), for the line announcing a compile.
+_COMPILE_RATE = {"-O0": 200e3, "-O1": 50e3, "-O2": 30e3, "-O3": 25e3}
+
+
+def _announce(what: str, units: list[tuple[int, tuple[str, ...]]], folder: Path) -> None:
+    """One line before a compile: what, how much C and about how long (units side by side)."""
+    cores = max(1, min(len(units), os.cpu_count() or 1))
+    seconds = sum(size / next((_COMPILE_RATE[f] for f in reversed(flags) if f in _COMPILE_RATE),
+                              _COMPILE_RATE["-O1"]) for size, flags in units) / cores
+    log.info("compiling %s: %d kB of C in %d unit(s), about %.0f s (once; cached in %s)", what,
+             sum(size for size, _ in units) // 1000, len(units), max(1.0, seconds), folder)
+
+
+def _object_trusted(path: Path) -> bool:
+    """A file (object or library) whose recorded SHA-256 matches; one that exists and does
+    not match is reported ("damaged") and will be built again."""
+    if not path.is_file():
         return False
+    try:
+        ok = Path(f"{path}.sha256").read_text().split()[0] == _sha256(path)
+    except (OSError, IndexError):
+        ok = False
+    if not ok:
+        log.warning("cached %s is damaged (checksum mismatch or missing); rebuilding",
+                    path.name)
+        _count("rebuilt")
+    return ok
 
 
 def _load_verified(entry: _Entry, fn: ca.Function | None, *, name: str | None = None

@@ -9,34 +9,31 @@ to bound the state between shooting nodes).
 The robot's own ``SphereRobot.F`` is the same RK4 (the tests hold the two equal to 1e-15), built
 a second time in the model because ``sphererobot`` does not import ``ocp``: the model offers a
 step of its own to any user, while this one is the step of any model, with the inner states
-``xs`` the transcription bounds and the hand-written Jacobian (:func:`rk4_step_jacobian`) the
+``xs`` the transcription bounds and the chain-rule Jacobian (:func:`rk4_step_jacobian`) the
 solvers use. :func:`compiled_step` gives that fast step, compiled, for one's own CasADi code;
 :func:`mapped_linearisation` the step and its Jacobian on all N stages of a horizon in one
 vectorised call (four stages per vector instruction), which the planner's NLP Jacobian uses.
+Both run the model's compiled kernel (:mod:`ocp.rk4`: the RK4 loop and its chain rule in C,
+the sub-step count and the step length as run-time arguments), built once per model;
+:func:`rk4_step_jacobian` and :func:`step_linearisation` are the same computations as SX
+expressions, the reference the compiled code is tested against.
 """
 
 from __future__ import annotations
 
 from typing import Literal
 
-import hashlib
 import logging
-from pathlib import Path
 
 import casadi as ca
+
+from . import rk4
+from .rk4 import JACOBIAN_BLOCKS
 
 __all__ = ["compiled_step", "make_step", "mapped_linearisation", "rk4_step_jacobian",
            "step_linearisation"]
 
 log = logging.getLogger(__name__)
-
-#: Outputs of ``jac_F`` (see :func:`rk4_step_jacobian`) that are not empty: d(xf, xs) by
-#: (x0, u, p); the theta blocks (3 and 7) have no columns.
-JACOBIAN_BLOCKS = (0, 1, 2, 4, 5, 6)
-
-#: Flags of the vectorised linearisation: -march=native gives the vector unit (AVX on x86),
-#: -O1 keeps the compile of 2.5 MB of straight-line C near 20 s.
-SIMD_FLAGS = ("-O1", "-march=native")
 
 IntegratorName = Literal["rk4", "collocation"]
 
@@ -186,19 +183,17 @@ def compiled_step(model, substeps: int = 2) -> ca.Function:
     casadi.Function
         ``F(x0, u, p, theta) -> (xf, xs)``: ``p`` the step length [s], ``theta`` the model's
         parameters (``model.p_default`` for the model's own); ``xf`` the state after ``p``,
-        ``xs`` the inner sub-steps' states. Cached in the compile cache (:mod:`ocp.compile`);
-        the interpreted step, with a warning, where no C compiler is found.
+        ``xs`` the inner sub-steps' states. The model's kernel (:mod:`ocp.rk4`) is compiled
+        once and cached (:mod:`ocp.compile`); another sub-step count only links a small
+        interface. The interpreted step, with a warning, where no C compiler is found.
     """
-    from .compile import compile_function
-
     if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
         raise ValueError(f"substeps={substeps!r} must be an integer >= 1")
     for name in ("f", "nx", "nu"):
         if not hasattr(model, name):
             raise ValueError(f"model has no {name!r}; a model offers f, nx and nu")
     step = make_step(model.f, model.nx, model.nu, "rk4", substeps, theta_differentiable=False)
-    return compile_function(step.expand(),
-                            jacobian=rk4_step_jacobian(model.f, model.nx, model.nu, substeps))
+    return rk4.compiled_step(step, model.f, model.nx, model.nu, substeps)
 
 
 def step_linearisation(f: ca.Function, nx: int, nu: int, substeps: int = 1) -> ca.Function:
@@ -220,38 +215,15 @@ def step_linearisation(f: ca.Function, nx: int, nu: int, substeps: int = 1) -> c
 
 def mapped_linearisation(f: ca.Function, nx: int, nu: int, substeps: int,
                          n: int) -> ca.Function | None:
-    """:func:`step_linearisation` on ``n`` stages, compiled as vector C (:mod:`ocp.simd`).
+    """:func:`step_linearisation` on ``n`` stages in one compiled call (:mod:`ocp.rk4`).
 
     ``(X, U, P, theta) -> (XF, XS, *J)``: ``X`` nx x n, ``U`` nu x n, ``P`` 1 x n (each
     stage's step length), ``theta`` the shared parameters; outputs side by side per stage as
-    ``step_linearisation(...).map(n)`` gives them. About 3x faster than the scalar compiled
-    Jacobian mapped over the stages (0.49 against 1.39 ms for the robot's 40 stages), and the
-    states come with it. ``None`` when the model has an operation without a vector form or the
-    compiler fails (one warning; the caller uses the scalar compiled Jacobian).
+    ``step_linearisation(...).map(n)`` gives them. Four stages per vector instruction, from
+    the model's kernel (compiled once per model; a new ``n`` or sub-step count links an
+    interface of its own in a fraction of a second). ``None`` when the model has an operation
+    without a vector form or the compiler fails (one warning; the caller uses the scalar
+    compiled Jacobian).
     """
-    from . import simd
-    from .compile import CompileError, compile_function, load_alias
-
-    # Building the step's SX and its 2.5 MB of C takes a second: a library built before is
-    # found by a fingerprint of what they are made from (the model, the sizes, this code).
-    name = f"lin_F_map{n}"
-    alias = hashlib.sha256("\0".join([
-        f.serialize(), f"{nx} {nu} {substeps} {n}", Path(__file__).read_text(),
-        Path(simd.__file__).read_text()]).encode()).hexdigest()
-    found = load_alias(name, alias, flags=SIMD_FLAGS)
-    if found is not None:
-        return found
-    lin = step_linearisation(f, nx, nu, substeps)
-    try:
-        source = simd.mapped_source(lin, n, shared=(3,))
-    except ValueError as exc:
-        log.warning("the vectorised linearisation is not available (%s); using the scalar "
-                    "compiled Jacobian", exc)
-        return None
-    try:
-        return compile_function(simd.mapped_reference(lin, n, shared=(3,)), source=source,
-                                flags=SIMD_FLAGS, require=True, alias=alias)
-    except CompileError as exc:
-        log.warning("the vectorised linearisation did not compile (%s); using the scalar "
-                    "compiled Jacobian", str(exc).splitlines()[0])
-        return None
+    step = make_step(f, nx, nu, "rk4", substeps, theta_differentiable=False)
+    return rk4.mapped_linearisation(step, f, nx, nu, substeps, n)

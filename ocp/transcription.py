@@ -27,8 +27,7 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
-from .compile import compile_function
-from .integrators import JACOBIAN_BLOCKS, make_step, mapped_linearisation, rk4_step_jacobian
+from .integrators import JACOBIAN_BLOCKS, compiled_step, make_step, mapped_linearisation
 from .problem import Problem
 
 __all__ = ["MultipleShooting", "Transcription", "transcribe"]
@@ -367,8 +366,7 @@ def transcribe(problem: Problem, method: MultipleShooting | None = None) -> Tran
     step = make_step(m.f, nx, nu, method.integrator, method.substeps,
                      theta_differentiable=not method.compiled)
     if method.compiled:
-        jac = rk4_step_jacobian(m.f, nx, nu, method.substeps)
-        step = compile_function(step.expand(), jacobian=jac)
+        step = compiled_step(m, method.substeps)
     # A serial map: CasADi's thread map starts threads at every call, and with the stage
     # Jacobians at about 80 us each that made the NLP Jacobian slower, not faster (measured).
     xf, xs = step.map(N)(X[:, :N], U, dt_row, th)

@@ -8,6 +8,7 @@ NLP), so they can be generated into one C file with the solver that uses them.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import casadi as ca
@@ -72,11 +73,9 @@ class ModelFunctions:
         def f(xa, ua, pa):
             return m.f(xa, ua, pa) if self.np else m.f(xa, ua)
 
-        xf, jac_x, jac_u = _rk4_chain(f, x, u, p, self.dt, self.substeps, nx, nu)
+        self.f = m.f  # the model, for the vector kernel (ocp.rk4)
+        self._rhs = f
         opts = {"cse": True}
-        self.stage_lin = ca.Function(PREFIX + "stage_lin", [x, u, p],
-                                     [xf, ca.densify(jac_x), ca.densify(jac_u)],
-                                     ["x", "u", "p"], ["xf", "A", "B"], opts)
         h = ca.SX.sym("dt")
         xh, _, _ = _rk4_chain(f, x, u, p, h, self.substeps, nx, nu, derivatives=False)
         self.plant = ca.Function(PREFIX + "plant", [x, u, h, p], [xh],
@@ -105,6 +104,17 @@ class ModelFunctions:
                                      ["x", "r", "p"], ["Q", "q"], opts)
         self.lbu = np.asarray(pr.lbu, float)
         self.ubu = np.asarray(pr.ubu, float)
+
+    @functools.cached_property
+    def stage_lin(self) -> ca.Function:
+        """``(x, u, p) -> (xf, A, B)`` as one SX expression (CasADi's scalar code, where the
+        vector kernel cannot be had: 80 k instructions for the robot, built on first use)."""
+        nx, nu = self.nx, self.nu
+        x, u, p = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("p", self.np)
+        xf, jac_x, jac_u = _rk4_chain(self._rhs, x, u, p, self.dt, self.substeps, nx, nu)
+        return ca.Function(PREFIX + "stage_lin", [x, u, p],
+                           [xf, ca.densify(jac_x), ca.densify(jac_u)],
+                           ["x", "u", "p"], ["xf", "A", "B"], {"cse": True})
 
     @property
     def functions(self) -> tuple[ca.Function, ...]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import re
 import os
 import signal
 import stat
@@ -296,10 +297,13 @@ def test_flags__are_part_of_the_key_and_compiles_are_announced(tmp_path, caplog)
     assert len(list((tmp_path / "cache").glob("f_*.so"))) == 2
     assert cc.compile_stats() == {"compiled": 2, "loaded": 1, "fallback": 0, "rebuilt": 0}
     messages = [r.getMessage() for r in caplog.records if r.name == "ocp.compile"]
-    announced = [m for m in messages if m.startswith("compiling f (")]
+    announced = [m for m in messages if m.startswith("compiling f: ")]
     assert len(announced) == 2 and f"cached in {tmp_path / 'cache'}" in announced[0]
-    assert "kB of C; once" in announced[0]
+    assert re.search(r"\d+ kB of C in 1 unit\(s\), about \d+ s \(once", announced[0])
     assert sum(m.startswith("compiled f in ") for m in messages) == 2
+    # Each compile is announced before it runs.
+    assert messages.index(announced[0]) < next(i for i, m in enumerate(messages)
+                                               if m.startswith("compiled f in "))
     assert warnings_of(caplog) == []
 
 
@@ -338,26 +342,28 @@ def _stage(g: float) -> ca.Function:
     return ca.Function("stage", [x, u], [g * x * u, ca.sin(x[0]) + u], ["x", "u"], ["y", "z"])
 
 
-def test_sources__units_compile_to_objects_that_later_libraries_reuse(tmp_path, caplog):
-    """The vector code of :mod:`ocp.simd` comes as units independent of the stage count and
-    one interface unit: a second stage count compiles only its interface."""
-    from ocp.simd import mapped_reference, mapped_source
+def test_kernel__compiles_once_and_another_horizon_or_substep_count_links_an_interface(
+        tmp_path):
+    """The RK4 kernel of :mod:`ocp.rk4` is made of units that depend on the model only: a
+    second stage count, and a second sub-step count, each compile one small interface unit
+    and link it with the kernel's cached objects."""
+    from ocp.integrators import make_step, mapped_linearisation
 
-    fn = _stage(1.25)
+    x, u, th = ca.SX.sym("x", 2), ca.SX.sym("u"), ca.SX.sym("th")
+    f = ca.Function("f", [x, u, th], [ca.vertcat(x[1], -th * ca.sin(x[0]) + u)])
     rng = np.random.default_rng(0)
     objects = []
-    for n in (3, 6):
-        ref = mapped_reference(fn, n)
-        ext = cc.compile_function(ref, source=mapped_source(fn, n, units=2), require=True)
-        assert ext.is_a("External")
-        x, u = rng.normal(size=(2, n)), rng.normal(size=(1, n))
-        for got, want in zip(ext(x, u), ref(x, u), strict=True):
-            np.testing.assert_allclose(np.array(got), np.array(want), rtol=0, atol=1e-14)
-        objects.append(sorted(p.name for p in (tmp_path / "cache").glob("part_*.o")))
-    # A small function is one unit of vector code (the robot's are four), and the interface.
-    assert len(objects[0]) == 2
-    assert set(objects[0]) < set(objects[1]) and len(objects[1]) == 3
-    assert cc.compile_stats()["compiled"] == 2
+    for n, substeps in ((3, 2), (6, 2), (6, 3)):
+        ext = mapped_linearisation(f, 2, 1, substeps, n)
+        assert ext is not None and ext.is_a("External")
+        X, U, P = rng.normal(size=(2, n)), rng.normal(size=(1, n)), np.full((1, n), 0.1)
+        step = make_step(f, 2, 1, "rk4", substeps).expand()
+        want = np.hstack([np.array(step(X[:, k], U[:, k], 0.1, 0.8)[0]) for k in range(n)])
+        np.testing.assert_allclose(np.array(ext(X, U, P, 0.8)[0]), want, rtol=0, atol=1e-14)
+        objects.append(set(p.name for p in (tmp_path / "cache").glob("part_*.o")))
+    assert objects[0] < objects[1] < objects[2]
+    assert len(objects[1] - objects[0]) == 1 and len(objects[2] - objects[1]) == 1
+    assert cc.compile_stats()["compiled"] == 3
 
 
 def test_alias__finds_the_library_without_its_source_and_refuses_a_damaged_one(tmp_path):

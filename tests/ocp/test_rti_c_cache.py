@@ -40,13 +40,13 @@ def test_damaged_library__is_rebuilt_with_a_warning_and_gives_the_same_torques(
                          check=True, timeout=600, env={**os.environ})
     good = np.array(json.loads(out.stdout.strip().splitlines()[-1]))
     libs = list(tmp_path.rglob("rti_c_*.so"))
-    objs = list(tmp_path.rglob("rti_*.o"))
+    objs = list(tmp_path.rglob("part_*.o"))
     assert libs and objs
     for path in (*libs, *objs):
         data = bytearray(path.read_bytes())
         data[len(data) // 2] ^= 0xFF  # one changed byte
         path.write_bytes(bytes(data))
-    with caplog.at_level(logging.WARNING, logger="ocp.rti_c.build"):
+    with caplog.at_level(logging.WARNING, logger="ocp.compile"):
         again = _torques(_controller())
     assert sum("damaged" in r.getMessage() for r in caplog.records) == len(libs) + len(objs)
     np.testing.assert_allclose(again, good, rtol=0, atol=1e-14)

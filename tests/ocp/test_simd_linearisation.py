@@ -1,8 +1,8 @@
-"""The vectorised linearisation of the planner's NLP Jacobian (:mod:`ocp.simd`).
+"""The vectorised linearisation of the planner's NLP Jacobian (:mod:`ocp.rk4`).
 
-Four stages per vector instruction, packed and unpacked by hand-written C: every output of
-every stage is held against CasADi's own AD of the RK4 step, evaluated stage by stage, and
-the NLP Jacobian built on it against the one CasADi's AD assembles.
+Four stages per vector instruction, the RK4 loop and its chain rule in hand-written C: every
+output of every stage is held against CasADi's own AD of the RK4 step, evaluated stage by
+stage, and the NLP Jacobian built on it against the one CasADi's AD assembles.
 """
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ import pytest
 
 import ocp
 from ocp.integrators import JACOBIAN_BLOCKS, make_step, mapped_linearisation
-from ocp.simd import mapped_reference, mapped_source
+from ocp.rk4 import kernel_units
+from ocp.simd import mapped_reference
 from sphererobot import RobotParams, SphereRobot
 
 
@@ -74,12 +75,13 @@ def test_mapped_linearisation__on_the_robot_equals_casadi_ad_to_1e_10():
                   robot.p_default, atol=1e-10)
 
 
-def test_mapped_source__refuses_an_operation_without_a_vector_form():
-    x = ca.SX.sym("x")
-    lin = ca.Function("g", [x], [ca.erf(x)])
+def test_kernel__refuses_an_operation_without_a_vector_form():
+    x, u = ca.SX.sym("x"), ca.SX.sym("u")
+    f = ca.Function("g", [x, u], [ca.erf(x) + u])
     with pytest.raises(ValueError, match="no vector translation"):
-        mapped_source(lin, 4)
-    assert mapped_reference(lin, 4).size_in(0) == (1, 4)
+        kernel_units(f, 1, 1)
+    assert mapped_linearisation(f, 1, 1, 2, 4) is None  # the caller's fallback
+    assert mapped_reference(f, 4).size_in(0) == (1, 4)
 
 
 class _Pendulum:
@@ -116,3 +118,34 @@ def test_nlp_jacobian__equals_casadi_ad_of_g_with_and_without_the_vector_code(er
     np.testing.assert_allclose(np.array(ca.densify(ours)), np.array(ca.densify(jac_ad)),
                                rtol=0, atol=1e-10)
     assert float(np.abs(np.array(ca.densify(ours))).max()) > 0.5
+
+
+@pytest.mark.parametrize("substeps", [1, 2, 3])
+def test_compiled_step__and_its_jacobian_equal_the_sx_chain_rule_at_every_substep_count(
+        substeps):
+    """The compiled step (the model's kernel with this sub-step count given at run time) has
+    the signature, the Jacobian's names and sparsity, and the values of the SX step and of
+    :func:`~ocp.integrators.rk4_step_jacobian`."""
+    from ocp.integrators import compiled_step, rk4_step_jacobian
+
+    robot = SphereRobot(RobotParams.paper(), "quaternion")
+    nx, nu = robot.nx, robot.nu
+    step = compiled_step(robot, substeps)
+    assert step.is_a("External")
+    ref = make_step(robot.f, nx, nu, "rk4", substeps, theta_differentiable=False).expand()
+    jac, jac_ref = step.jacobian(), rk4_step_jacobian(robot.f, nx, nu, substeps)
+    assert jac.name_in() == jac_ref.name_in() and jac.name_out() == jac_ref.name_out()
+    rng = np.random.default_rng(substeps)
+    x = np.concatenate([[0.6, 0.0, 0.8, 0.0], [0.3, -0.2], rng.uniform(0.2, 0.7, 4),
+                        rng.normal(size=3), rng.normal(scale=0.1, size=4)])
+    u, dt = rng.normal(scale=0.5, size=4), 0.12
+    got, want = step(x, u, dt, robot.p_default), ref(x, u, dt, robot.p_default)
+    for a, b in zip(got, want, strict=True):
+        np.testing.assert_allclose(np.array(a), np.array(b), rtol=0, atol=1e-13)
+    blocks = jac(x, u, dt, robot.p_default, *got)
+    blocks_ref = jac_ref(x, u, dt, robot.p_default, *want)
+    for i, (a, b) in enumerate(zip(blocks, blocks_ref, strict=True)):
+        assert jac.sparsity_out(i) == jac_ref.sparsity_out(i), jac.name_out(i)
+        np.testing.assert_allclose(np.array(ca.densify(a)), np.array(ca.densify(b)), rtol=0,
+                                   atol=1e-12, err_msg=jac.name_out(i))
+    assert float(np.abs(np.array(ca.densify(blocks[0]))).max()) > 0.5
