@@ -28,7 +28,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from . import rk4
 from .compile import compile_function
+from .integrators import make_step
+from .simd import mapped_reference
 
 __all__ = ["FitMeasurement", "FitResult", "fit_parameters"]
 
@@ -102,17 +105,6 @@ class FitResult:
                 "solve_time_s": self.solve_time_s}
 
 
-def _rk4(f, x, u, dt, p, substeps: int):
-    h = dt / substeps
-    for _ in range(substeps):
-        k1 = f(x, u, p)
-        k2 = f(x + h / 2 * k1, u, p)
-        k3 = f(x + h / 2 * k2, u, p)
-        k4 = f(x + h * k3, u, p)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
-
-
 def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
                    y: Mapping[str, np.ndarray], p_nominal, directions, names: Sequence[str],
                    x_guess, substeps: int = 1, max_iter: int = 30, tol: float = 1e-9,
@@ -164,14 +156,10 @@ def fit_parameters(model, measurements: Sequence[FitMeasurement], *, t, u,
     if isinstance(segment, bool) or not isinstance(segment, (int, np.integer)) or segment < 1:
         raise ValueError(f"segment={segment!r} must be an integer >= 1")
 
-    xs, us, dts, ps = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("dt"), \
-        ca.SX.sym("p", p0.size)
-    xf = _rk4(model.f, xs, us, dts, ps, substeps)
+    xs, us, ps = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("p", p0.size)
     # Each interval's step and each sample's prediction with their Jacobians, compiled and
     # mapped over the log; the sparse Jacobians of the whole problem are assembled from them.
-    step = ca.Function("fit_step", [xs, us, dts, ps], [xf, ca.densify(ca.jacobian(xf, xs)),
-                                                       ca.densify(ca.jacobian(xf, ps))])
-    step = _compiled(step, compiled).map(K)
+    step = _step_sensitivities(model.f, nx, nu, substeps, K, compiled)
     ys_pred, masks, rows = [], {}, {}
     for m in measurements:
         if m.name not in y:
@@ -277,7 +265,7 @@ class _Fit:
         p = self.p0 + D @ theta
         P = np.repeat(p[:, None], K, axis=1)
         u = self.u
-        xf_, ax, ap = (np.asarray(v) for v in self.step(X[:-1].T, u.T, self.dts[None, :], P))
+        xf_, ax, ap = (np.asarray(v) for v in self.step(X[:-1].T, u.T, self.dts[None, :], p))
         g = X[1:] - xf_.T  # (K, nx)
         ax = ax.reshape(nx, nx, K, order="F").transpose(2, 0, 1)
         ap = ap.reshape(nx, p.size, K, order="F").transpose(2, 0, 1) @ D
@@ -368,6 +356,25 @@ DAMPING = 1e-10
 #: multiplier; the residuals are normalised, so the multipliers are of the order of the
 #: information per unit of state error).
 PENALTY = 1e6
+
+
+def _step_sensitivities(f: ca.Function, nx: int, nu: int, substeps: int, K: int,
+                        compiled: bool) -> ca.Function:
+    """``(X, U, dt, p) -> (xf, dxf/dx, dxf/dp)`` on the K intervals of a log, the
+    parameters shared: from the model's compiled kernel (:mod:`ocp.rk4`), else the SX step
+    with its Jacobians (interpreted, or compiled as one expression where the kernel cannot
+    be had)."""
+    step = make_step(f, nx, nu, "rk4", substeps)
+    if compiled:
+        fast = rk4.mapped_sensitivities(step, f, nx, nu, substeps, K)
+        if fast is not None:
+            return fast
+    x, u, dt, p = (ca.SX.sym(n, step.sparsity_in(i)) for i, n in enumerate(step.name_in()))
+    xf = step.expand()(x, u, dt, p)[0]
+    sx = ca.Function("fit_step", [x, u, dt, p], [xf, ca.densify(ca.jacobian(xf, x)),
+                                                 ca.densify(ca.jacobian(xf, p))],
+                     step.name_in(), ["xf", "A", "B"])
+    return mapped_reference(_compiled(sx, compiled), K, shared=(3,))
 
 
 def _compiled(fn: ca.Function, compiled: bool) -> ca.Function:

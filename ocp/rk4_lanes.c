@@ -3,8 +3,10 @@
  * The model enters through two generated vector functions (ocp/rk4.py writes them, and the
  * configuration block in front of this file):
  *   rk4_f_v  (x, u, p) -> f            the right-hand side, OCP_LANES stages per vector;
- *   rk4_jf_v (x, u, p) -> (f, A)       and A = df/d(x, u), its nonzeros in the CCS order of
- *                                      rk4_a_colptr / rk4_a_row.
+ *   rk4_jf_v (x, u, p) -> (f, A)       and A = df/d(x, u[, p]), its nonzeros in the CCS order
+ *                                      of rk4_a_colptr / rk4_a_row (the p columns where
+ *                                      RK4_NPD = RK4_NP, for the sensitivities by the
+ *                                      parameters; RK4_NPD = 0 without).
  * Everything that was structure in a flattened step is a run-time argument here: the number
  * of sub-steps, the step length (one per lane) and whether the derivative by the step length
  * is wanted. So one compiled model serves every horizon, interval count and sub-step count.
@@ -12,13 +14,13 @@
  * Step of length h made of m sub-steps of length s = h / m (as ocp.integrators.make_step):
  *   k1 = f(x), k2 = f(x + s/2 k1), k3 = f(x + s/2 k2), k4 = f(x + s k3),
  *   x+ = x + s (k1 + 2 k2 + 2 k3 + k4) / 6,
- * and J = d x / d(x0, u, h), NX x (NX + NU + 1), propagated through the same stages
- * (ocp.integrators.rk4_step_jacobian): dk = A_x dx + A_u du, d s / d h = 1 / m.
+ * and J = d x / d(x0, u, h[, p]), NX x (NX + NU + 1 + RK4_NPD), propagated through the same
+ * stages (ocp.integrators.rk4_step_jacobian): dk = A_x dx + A_u du + A_p dp, d s / d h = 1 / m.
  * Jacobians are row-major (a row's columns side by side, for the chain rule's inner loop);
  * each element is a vector of OCP_LANES stages.
  */
 
-#define RK4_NZ (RK4_NX + RK4_NU + 1) /* columns of J: x0, u, h */
+#define RK4_NZ (RK4_NX + RK4_NU + 1 + RK4_NPD) /* columns of J: x0, u, h[, p] */
 
 /* The loops below are small and hot: optimise them fully whatever the unit's flags (the
  * model's straight-line code before this is compiled at the caller's level). */
@@ -28,7 +30,8 @@
 
 HIDDEN int ocp_rk4_work(void) { return RK4_WORK; }
 
-/* k = f(xa); with ja (NX x ncol, rows of stride RK4_NZ), also jk = A_x ja + [0, A_u, 0]. */
+/* k = f(xa); with ja (NX x ncol, rows of stride RK4_NZ), also
+ * jk = A_x ja + [0, A_u, 0, A_p] (A_p where ncol = RK4_NZ). */
 static void rk4_eval(const rti_v* restrict xa, const rti_v* u, const rti_v* p,
                      const rti_v* restrict ja, int ncol, rti_v* restrict k,
                      rti_v* restrict jk, rti_v* restrict a, rti_v* restrict w) {
@@ -52,6 +55,11 @@ static void rk4_eval(const rti_v* restrict xa, const rti_v* u, const rti_v* p,
   for (int j = 0; j < RK4_NU; ++j)
     for (int e = rk4_a_colptr[RK4_NX + j]; e < rk4_a_colptr[RK4_NX + j + 1]; ++e)
       jk[rk4_a_row[e] * RK4_NZ + RK4_NX + j] += a[e];
+  if (ncol == RK4_NZ)
+    for (int j = 0; j < RK4_NPD; ++j)
+      for (int e = rk4_a_colptr[RK4_NX + RK4_NU + j]; e < rk4_a_colptr[RK4_NX + RK4_NU + j + 1];
+           ++e)
+        jk[rk4_a_row[e] * RK4_NZ + RK4_NX + RK4_NU + 1 + j] += a[e];
 }
 
 /* col[r * RK4_NZ] += c * v[r] for the NX rows of one column */
@@ -71,7 +79,7 @@ static void rk4_axpy(int n, const rti_v* restrict base, rti_v c, const rti_v* re
  *   J   NX x ncol               d xf / d(x0, u[, h]) (or NULL: no derivatives), row-major
  *                               with rows of RK4_NZ vectors (the last unused without h);
  *   Js  (substeps - 1) blocks like J: d xs_j / d(x0, u[, h]) (or NULL);
- *   ncol = NX + NU (no derivative by h) or NX + NU + 1;
+ *   ncol = NX + NU (derivatives by x0 and u only) or RK4_NZ (by h, and p with RK4_NPD);
  *   w   ocp_rk4_work() vectors.
  * Returns 0, or 1 for arguments out of range. */
 HIDDEN int ocp_rk4_v(const rti_v* x0, const rti_v* u, const rti_v* p, rti_v h, int substeps,
