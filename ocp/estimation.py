@@ -269,48 +269,65 @@ def build_estimation_model(model, measurements: Sequence[Measurement], *, plus=N
     obs = ca.Function(f"{name}_observe", [xs, u],
                       [ca.densify(ca.vertcat(*ys)), ca.densify(ca.vertcat(*hs))],
                       ["x", "u"], ["y", "H"])
-    ekf = _ekf_step_function(lin, obs, plus, nx, ndx, nu, f"{name}_ekf_step")
     if compiled:
         lin = compile_function(lin, jacobian=False)
         obs = compile_function(obs, jacobian=False)
-        ekf = compile_function(ekf, jacobian=False)
+        ekf = _ekf_step_function(lin, obs, plus, nx, ndx, nu, f"{name}_ekf_step", True)
+    else:
+        ekf = _ekf_step_function(lin, obs, plus, nx, ndx, nu, f"{name}_ekf_step")
     return EstimationModel(nx=nx, ndx=ndx, nu=nu, linearize=lin, observe=obs, ekf_step=ekf,
                            plus=plus,
                            minus=minus, rows=rows, std=np.concatenate(std),
                            transition=transition)
 
 
-def _ekf_step_function(lin, obs, plus, nx: int, ndx: int, nu: int, name: str) -> ca.Function:
+def _ekf_step_function(lin, obs, plus, nx: int, ndx: int, nu: int, name: str,
+                       compiled: bool = False) -> ca.Function:
     """Prediction and correction in one Function, for the filter's inner loop.
 
     A reading that is absent has ``mask = 0``: its row of ``H`` and its innovation are set to
     zero, which removes it exactly, so one Function serves every combination of sensors.
+    Readings are taken one at a time (the noise is independent): the same update as the
+    batch one, for a quarter of the operations of solving with S. ``compiled``: an MX graph
+    that calls the compiled ``lin``, ``obs`` and one reading's update (compiled as one SX
+    expression the whole step was 43 k instructions for the robot, 1 MB of C and 18 s of
+    gcc); else one SX Function.
     """
     ny = obs.size1_out(0)
-    x, u, dt = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("dt")
-    P = ca.SX.sym("P", ndx, ndx)
-    y, mask, r = ca.SX.sym("y", ny), ca.SX.sym("mask", ny), ca.SX.sym("r", ny)
-    qc = ca.SX.sym("qc", ndx, ndx)
+    kind = ca.MX if compiled else ca.SX
+    x, u, dt = kind.sym("x", nx), kind.sym("u", nu), kind.sym("dt")
+    P = kind.sym("P", ndx, ndx)
+    y, mask, r = kind.sym("y", ny), kind.sym("mask", ny), kind.sym("r", ny)
+    qc = kind.sym("qc", ndx, ndx)
     xf, a = lin(x, u, dt)
     pp = ca.mtimes([a, P, a.T]) + qc * dt
     yh, h = obs(xf, u)
-    # One reading at a time (the noise is independent): the same update as the batch one,
-    # for a quarter of the operations of solving with S.
-    dx = ca.SX.zeros(ndx)
-    pn, nis = pp, 0
+    update = _reading_update(ndx)
+    if compiled:
+        update = compile_function(update, jacobian=False)
+    dx = kind.zeros(ndx)
+    pn, nis = pp, kind(0)
     for i in range(ny):
-        hi = mask[i] * h[i, :]
-        ph = ca.mtimes(pn, hi.T)
-        si = ca.mtimes(hi, ph) + r[i]
-        e = mask[i] * (y[i] - yh[i]) - ca.mtimes(hi, dx)
-        k = ph / si
-        dx = dx + k * e
-        pn = pn - ca.mtimes(k, ph.T)
-        nis = nis + e * e / si
+        pn, dx, nis = update(pn, dx, nis, h[i, :].T, mask[i], y[i] - yh[i], r[i])
     xn = plus(xf, dx)
     pn = 0.5 * (pn + pn.T)
     return ca.Function(name, [x, P, u, dt, y, mask, r, qc], [xn, ca.densify(pn), nis],
                        ["x", "P", "u", "dt", "y", "mask", "r", "qc"], ["xn", "Pn", "nis"])
+
+
+def _reading_update(ndx: int) -> ca.Function:
+    """One reading's correction: ``(P, dx, nis, h, mask, innovation, r) -> (P, dx, nis)``
+    with ``h`` the reading's row of ``H`` (as a column) and ``r`` its noise variance."""
+    pn, dx, nis = ca.SX.sym("P", ndx, ndx), ca.SX.sym("dx", ndx), ca.SX.sym("nis")
+    h, mask, inno, r = ca.SX.sym("h", ndx), ca.SX.sym("mask"), ca.SX.sym("e"), ca.SX.sym("r")
+    hi = mask * h.T
+    ph = ca.mtimes(pn, hi.T)
+    si = ca.mtimes(hi, ph) + r
+    e = mask * inno - ca.mtimes(hi, dx)
+    k = ph / si
+    return ca.Function("ekf_reading_update", [pn, dx, nis, h, mask, inno, r],
+                       [ca.densify(pn - ca.mtimes(k, ph.T)), dx + k * e, nis + e * e / si],
+                       ["P", "dx", "nis", "h", "mask", "e", "r"], ["Pn", "dxn", "nisn"])
 
 
 def _check_cov(name: str, value, n: int) -> np.ndarray:
