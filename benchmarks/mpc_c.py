@@ -1,6 +1,6 @@
 """Issue 12: the real-time iteration as one generated C call, against the RTI tracker.
 
-Run: ``python benchmarks/mpc_c.py [--duration 10] [--fresh] [--no-variants]``.
+Run: ``python benchmarks/mpc_c.py [--duration 10] [--fresh] [--no-variants] [--no-scalar]``.
 
 The scenario of ``benchmarks/mpc.py`` (paper preset, 20 Hz, N = 20 at 0.05 s, RK4 x 2,
 0.01 <= d_i <= 0.9 m soft, |tau_i| <= 5 N m, ``benchmark_path()``, 10 s, plant cvodes 1e-10
@@ -52,6 +52,8 @@ VARIANTS = {
         simd=False, model_flags=NATIVE3, solver_flags=NATIVE3),
     "condensed-c, 4 per vector, portable -O1": CondensedRtiOptions(
         model_flags=("-O1",), solver_flags=("-O1",)),
+    "condensed-c, 4 per vector, solver -O2 native": CondensedRtiOptions(
+        solver_flags=("-O2", "-march=native")),
 }
 DEFAULT = next(iter(VARIANTS))
 
@@ -107,6 +109,9 @@ def main() -> None:
                         help="build the C variants in an empty cache (times a first build)")
     parser.add_argument("--no-variants", action="store_true",
                         help="only the default C variant against the tracker")
+    parser.add_argument("--no-scalar", action="store_true",
+                        help="leave out the variants with CasADi's scalar linearisation (each "
+                             "compiles 1.8 MB of C, minutes on a loaded machine)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     robot = SphereRobot(RobotParams.paper(), "quaternion")
@@ -121,7 +126,7 @@ def main() -> None:
         os.environ["SPHEREROBOT_CACHE"] = tempfile.mkdtemp(prefix="rti_c_bench_")
     controllers, builds = {}, {}
     for label, options in VARIANTS.items():
-        if args.no_variants and label != DEFAULT:
+        if (args.no_variants and label != DEFAULT) or (args.no_scalar and not options.simd):
             continue
         t0 = time.perf_counter()
         controllers[label] = CondensedRtiController(tr, options)

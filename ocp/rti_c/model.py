@@ -76,10 +76,6 @@ class ModelFunctions:
         self.f = m.f  # the model, for the vector kernel (ocp.rk4)
         self._rhs = f
         opts = {"cse": True}
-        h = ca.SX.sym("dt")
-        xh, _, _ = _rk4_chain(f, x, u, p, h, self.substeps, nx, nu, derivatives=False)
-        self.plant = ca.Function(PREFIX + "plant", [x, u, h, p], [xh],
-                                 ["x0", "u", "dt", "p"], ["xf"], opts)
 
         z = ca.vertcat(x, u)
         if pr.stage_residual is not None:
@@ -104,6 +100,17 @@ class ModelFunctions:
                                      ["x", "r", "p"], ["Q", "q"], opts)
         self.lbu = np.asarray(pr.lbu, float)
         self.ubu = np.asarray(pr.ubu, float)
+
+    @functools.cached_property
+    def plant(self) -> ca.Function:
+        """``(x0, u, dt, p) -> xf``, the RK4 step without derivatives (for the exported
+        closed loop's plant; built on first use)."""
+        nx, nu = self.nx, self.nu
+        x, u, p, h = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("p", self.np), \
+            ca.SX.sym("dt")
+        xh, _, _ = _rk4_chain(self._rhs, x, u, p, h, self.substeps, nx, nu, derivatives=False)
+        return ca.Function(PREFIX + "plant", [x, u, h, p], [xh], ["x0", "u", "dt", "p"],
+                           ["xf"], {"cse": True})
 
     @functools.cached_property
     def stage_lin(self) -> ca.Function:
