@@ -19,7 +19,7 @@ import numpy as np  # noqa: E402
 
 from .simulation import SimulationResult  # noqa: E402
 
-__all__ = ["MASS_MARKERS", "energy_balance", "mark_events", "mass_style", "outside_legend",
+__all__ = ["MASS_MARKERS", "energy_balance", "fit_layout", "mark_events", "mass_style", "outside_legend",
            "plot_energy", "plot_masses", "plot_path", "plot_rail_positions", "plot_residual",
            "save_simulation_figures"]
 
@@ -46,6 +46,62 @@ def outside_legend(ax, **kwargs):
     """A legend to the right of the axes, off the data."""
     return ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
                      fontsize=7, **kwargs)
+
+
+def _place(fig, margins: dict, wgap: float, hgap: float) -> None:
+    """``subplots_adjust`` from margins and gaps between the subplots in inches."""
+    w, h = fig.get_size_inches()
+    rows, cols = fig.axes[0].get_subplotspec().get_gridspec().get_geometry()
+    free_w = w - margins["left"] - margins["right"]
+    free_h = h - margins["bottom"] - margins["top"]
+    # wspace and hspace are fractions of the mean width and height of a subplot.
+    wspace = wgap / max((free_w - (cols - 1) * wgap) / cols, 1e-3)
+    hspace = hgap / max((free_h - (rows - 1) * hgap) / rows, 1e-3)
+    fig.subplots_adjust(left=margins["left"] / w, right=1 - margins["right"] / w,
+                        bottom=margins["bottom"] / h, top=1 - margins["top"] / h,
+                        wspace=wspace, hspace=hspace)
+
+
+def fit_layout(fig, *, left: float = 0.8, right: float = 0.15, bottom: float = 0.6,
+               top: float = 0.4, wgap: float = 0.0, hgap: float = 0.0,
+               pad: float = 0.1):
+    """Place the subplots of ``fig`` with margins and gaps in inches, widened where a legend
+    reaches past the figure's edge (one put right of its axes or below them).
+
+    A cheap stand-in for ``tight_layout``: only the legends are measured, and the margins
+    given leave room for the tick labels, axis labels and titles. ``tight_layout`` lays out
+    every text of the figure, and leaves a layout engine on it that makes ``savefig`` lay
+    it all out once more before drawing; here the figure is drawn once, when it is saved.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        Subplots on one grid (``add_gridspec`` or ``plt.subplots``).
+    left, right, bottom, top : float
+        Margins [in] between the figure's edges and the subplots' frames.
+    wgap, hgap : float
+        Gaps [in] between neighbouring columns and rows of the grid.
+    pad : float
+        Room [in] kept between a legend and the figure's edge.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        ``fig``, laid out.
+    """
+    margins = {"left": left, "right": right, "bottom": bottom, "top": top}
+    _place(fig, margins, wgap, hgap)
+    legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+    if not legends:
+        return fig
+    renderer = fig.canvas.get_renderer()
+    w, h = fig.get_size_inches()
+    boxes = [leg.get_window_extent(renderer).transformed(fig.dpi_scale_trans.inverted())
+             for leg in legends]
+    margins["right"] += max(0.0, max(b.x1 for b in boxes) + pad - w)
+    margins["bottom"] += max(0.0, pad - min(b.y0 for b in boxes))
+    _place(fig, margins, wgap, hgap)
+    return fig
 
 
 def mark_events(ax, *, pushes=(), impacts=(), label: bool = True) -> None:

@@ -20,7 +20,13 @@ import numpy as np
 from matplotlib.patches import Circle
 
 from sphererobot import SphereRobot
-from sphererobot.plotting import MASS_MARKERS, mass_style, outside_legend, plot_rail_positions
+from sphererobot.plotting import (
+    MASS_MARKERS,
+    fit_layout,
+    mass_style,
+    outside_legend,
+    plot_rail_positions,
+)
 
 from .planning import Plan
 
@@ -211,8 +217,7 @@ def plan_figure(plan: Plan, *, robot: SphereRobot | None = None):
     fig.suptitle(f"Plan to ({plan.task.end_point[0]:g}, {plan.task.end_point[1]:g}) m in "
                  f"{r.horizon:.3g} s: {'success' if r.success else 'FAILED'} ({r.status}), "
                  f"objective {r.cost:.4g}")
-    fig.tight_layout()
-    return fig
+    return fit_layout(fig, top=0.7, wgap=0.8, hgap=0.8)
 
 
 def save_plan_figure(plan: Plan, path: str | Path, *, robot: SphereRobot | None = None,

@@ -22,6 +22,7 @@ import numpy as np  # noqa: E402
 from matplotlib.ticker import FuncFormatter  # noqa: E402
 
 from sphererobot.plotting import (  # noqa: E402
+    fit_layout,
     mark_events,
     mass_style,
     outside_legend,
@@ -159,8 +160,7 @@ def tracking_figure(result: TrackingResult):
     m = result.metrics()
     fig.suptitle(f"Closed loop: {result.path}, {result.scheme}, {result.t[-1]:.3g} s, "
                  f"RMS error {1e3 * m['rms_tracking_error_m']:.1f} mm")
-    fig.tight_layout()
-    return fig
+    return fit_layout(fig, top=0.7, wgap=0.7, hgap=0.45)
 
 
 def compare_tracking(results: Mapping[str, TrackingResult]):
@@ -207,7 +207,7 @@ def save_tracking_figures(result: TrackingResult, out: str | Path) -> list[Path]
     for name, fn in _PANELS:
         fig, ax = plt.subplots(figsize=(6, 5) if name == "path" else (7.5, 3.5))
         fn(ax, result)
-        fig.tight_layout()
+        fit_layout(fig, left=0.8 if name == "path" else 0.7)
         fig.savefig(out / f"{name}.png", dpi=110)
         plt.close(fig)
         written.append(out / f"{name}.png")
