@@ -51,7 +51,8 @@ def outside_legend(ax, **kwargs):
 def _place(fig, margins: dict, wgap: float, hgap: float) -> None:
     """``subplots_adjust`` from margins and gaps between the subplots in inches."""
     w, h = fig.get_size_inches()
-    rows, cols = fig.axes[0].get_subplotspec().get_gridspec().get_geometry()
+    specs = [ax.get_subplotspec() for ax in fig.axes if ax.get_subplotspec() is not None]
+    rows, cols = specs[0].get_gridspec().get_geometry() if specs else (1, 1)
     free_w = w - margins["left"] - margins["right"]
     free_h = h - margins["bottom"] - margins["top"]
     # wspace and hspace are fractions of the mean width and height of a subplot.
