@@ -53,7 +53,7 @@ import subprocess
 import tempfile
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -66,7 +66,7 @@ except ImportError:  # pragma: no cover - Windows: atomic renames still keep the
 
 __all__ = ["CompileError", "DEFAULT_FLAGS", "cache_dir", "compile_function", "compile_stats",
            "load_alias", "object_files", "reset_compile_stats", "set_cache_app",
-           "shared_library"]
+           "shared_library", "stored_function"]
 
 log = logging.getLogger(__name__)
 
@@ -245,6 +245,33 @@ def compile_function(fn: ca.Function, *, jacobian: bool | ca.Function = True,
                 _write_atomic(_alias_path(entry.folder, name, alias, cc, flags),
                               entry.lib.name + "\n")
         return ext
+
+
+def stored_function(name: str, key: str, build: Callable[[], ca.Function]) -> ca.Function:
+    """``build()``, or the Function it built before with the same ``key``, from the cache.
+
+    For symbolic work that is slow to redo at every start (an SX Jacobian of a whole NLP's
+    constraints): the Function is kept serialised (``<name>_<key>.casadi``, with its
+    SHA-256 beside it) under a hash of ``key`` (text that determines it, e.g. the
+    serialised expression it is derived from) and CasADi's version. A damaged or unreadable
+    file is built again; an unwritable cache only costs the build.
+    """
+    digest = hashlib.sha256("\0".join([key, ca.__version__]).encode()).hexdigest()[:20]
+    folder = cache_dir()
+    entry = _Entry(folder=folder, stem=f"{name}_{digest}")
+    path = entry.lib.with_suffix(".casadi")
+    if _object_trusted(path):
+        try:
+            return ca.Function.deserialize(path.read_text())
+        except (OSError, RuntimeError, UnicodeDecodeError) as exc:
+            log.warning("stored %s could not be read (%s); building it again", path, exc)
+    fn = build()
+    with contextlib.suppress(OSError):
+        folder = _writable(folder)
+        path = _Entry(folder=folder, stem=entry.stem).lib.with_suffix(".casadi")
+        _write_atomic(path, fn.serialize())
+        _write_atomic(Path(f"{path}.sha256"), f"{_sha256(path)}  {path.name}\n")
+    return fn
 
 
 def load_alias(name: str, alias: str, *, flags: tuple[str, ...] = DEFAULT_FLAGS

@@ -27,6 +27,7 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
+from .compile import stored_function
 from .integrators import JACOBIAN_BLOCKS, compiled_step, make_step, mapped_linearisation
 from .problem import Problem
 
@@ -586,7 +587,11 @@ def _assembled_jacobian(step, w, p, assemble, lay: _Layout, nu: int, substeps: i
     xs_s = ca.horzcat(*xs_cols) if xs_cols else ca.SX(nx, 0)
     g_s = assemble(xa, X, U, R, ps, Tk, th, xf_s, xs_s)
     c = ca.vertcat(*nz)
-    place = ca.Function("place_jac_g", [ws, ps, c, *extra_in], [ca.jacobian(g_s, ws)])
+    ins = [ws, ps, c, *extra_in]
+    # The SX Jacobian is most of a planner's build (0.3-0.4 s for the robot's 40 stages):
+    # kept, serialised, under a key of the constraints it is the Jacobian of.
+    place = stored_function("place_jac_g", ca.Function("g", ins, [g_s]).serialize(),
+                            lambda: ca.Function("place_jac_g", ins, [ca.jacobian(g_s, ws)]))
     # The MX side: g itself, and the stage Jacobians from the compiled step, mapped.
     xam, Xm, Um, Rm, Tkm, dtm, thm = lay.split(w, p)
     mapped = linearisation

@@ -378,3 +378,27 @@ def test_alias__finds_the_library_without_its_source_and_refuses_a_damaged_one(t
         handle.write(b"\0")
     assert cc.load_alias("f", "made-from-2.5") is None
     assert np.allclose(evaluate(ext), expected(2.5))
+
+
+def test_stored_function__is_built_once_then_loaded_and_rebuilt_when_damaged(tmp_path):
+    x = ca.SX.sym("x", 3)
+    expr = ca.sin(x) * x[0]
+    builds = []
+
+    def build():
+        builds.append(1)
+        return ca.Function("d_e", [x], [ca.jacobian(expr, x)])
+
+    key = ca.Function("e", [x], [expr]).serialize()
+    first = cc.stored_function("d_e", key, build)
+    again = cc.stored_function("d_e", key, build)
+    assert len(builds) == 1
+    point = [0.3, -1.2, 2.0]
+    np.testing.assert_array_equal(np.array(again(point)), np.array(first(point)))
+    other = cc.stored_function("d_e", key + " ", build)  # another key: built anew
+    assert len(builds) == 2 and np.allclose(np.array(other(point)), np.array(first(point)))
+    for path in (tmp_path / "cache").glob("d_e_*.casadi"):
+        path.write_text(path.read_text()[:-10])  # cut short: the checksum no longer matches
+    rebuilt = cc.stored_function("d_e", key, build)
+    assert len(builds) == 3
+    np.testing.assert_array_equal(np.array(rebuilt(point)), np.array(first(point)))
