@@ -1,14 +1,17 @@
 """Expression size and evaluation cost of the dynamics, and the Figure 4 simulation time.
 
-Run: ``python benchmarks/dynamics.py``. Prints, for each orientation form, the SX instruction
+Run: ``python benchmarks/dynamics.py [--repeat 2000]``. Prints, for each orientation form, the SX
+instruction
 counts of ``f``, its Jacobian and the Hessian of a scalar of its output (and the same for the
 RK4 step ``F``), the median time of one evaluation of each, and the time to simulate the
 paper's Figure 4 case (10 s, cvodes at 1e-12). The parameters are inputs (symbols), as in the
-compiled model.
+compiled model. ``--repeat`` sets the evaluations per timing sample (the Hessians a quarter of
+it); the instruction counts do not depend on it.
 """
 
 from __future__ import annotations
 
+import argparse
 import time
 
 import casadi as ca
@@ -47,6 +50,10 @@ def derivative_functions(fn: ca.Function, nx: int, nu: int):
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=2000,
+                        help="evaluations per timing sample (default 2000)")
+    repeat = max(1, parser.parse_args().repeat)
     rng = np.random.default_rng(0)
     print(f"{'form':<11} {'function':<8} {'n_instr':>9} {'jac':>9} {'hess':>9} "
           f"{'t_eval':>9} {'t_jac':>9} {'t_hess':>9}")
@@ -61,15 +68,16 @@ def main() -> None:
             lam = rng.normal(size=robot.nx)
             print(f"{orientation:<11} {name:<8} {fn.n_instructions():>9} "
                   f"{jac.n_instructions():>9} {hess.n_instructions():>9} "
-                  f"{median_time(fn, *args) * 1e6:>7.1f}us {median_time(jac, *args) * 1e6:>7.1f}us "
-                  f"{median_time(hess, *args, lam, repeat=500) * 1e6:>7.1f}us")
+                  f"{median_time(fn, *args, repeat=repeat) * 1e6:>7.1f}us "
+                  f"{median_time(jac, *args, repeat=repeat) * 1e6:>7.1f}us "
+                  f"{median_time(hess, *args, lam, repeat=max(1, repeat // 4)) * 1e6:>7.1f}us")
     from ocp.integrators import rk4_step_jacobian
 
     for orientation in ("euler", "quaternion"):
         robot = SphereRobot(RobotParams.paper(), orientation)
         chain = rk4_step_jacobian(robot.f, robot.nx, robot.nu, robot.substeps)
-        print(f"chain-rule Jacobian of F, {orientation} (what the planner and MPC compile): "
-              f"{chain.n_instructions()} instructions")
+        print(f"chain-rule Jacobian of F, {orientation} (as one SX expression; the compiled "
+              f"kernel runs the same chain rule as a loop): {chain.n_instructions()} instructions")
     times = []
     for _ in range(3):
         t0 = time.perf_counter()
