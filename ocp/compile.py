@@ -89,6 +89,12 @@ _private: dict[str, Path] = {}  # the per-process replacement for an unwritable 
 _app = "ocp"
 
 
+class _Objects(list):
+    """Object files, and how many of them were compiled (not found in the cache)."""
+
+    compiled = 0
+
+
 class CompileError(RuntimeError):
     """Compiling failed where it was required (``require=True`` or
     ``SPHEREROBOT_REQUIRE_COMPILED=1``)."""
@@ -376,14 +382,14 @@ def _compile_and_link(cc: _Compiler, flags: tuple[str, ...], sources: list[Path]
                           capture_output=True, text=True, errors="replace", check=False)
 
 
-def object_files(units: Sequence[tuple[str, tuple[str, ...]]], what: str = "C code"
+def object_files(units: Sequence[tuple[str, tuple[str, ...]]], what: str = "c_units"
                  ) -> list[Path]:
     """Object files of C translation units, each ``(text, flags)``, from the cache.
 
     Each object is cached under the key of its text, flags, compiler and machine
     (``part_<key>.o`` with its SHA-256), so a unit shared by several libraries compiles
     once; the missing ones are compiled side by side, at most one per core, after one line
-    naming ``what`` and about how long it takes. For C of one's own linked outside CasADi
+    naming ``what`` (a name, no spaces) and about how long it takes. For C of one's own linked outside CasADi
     (the condensed RTI of :mod:`ocp.rti_c`).
 
     Raises
@@ -395,8 +401,11 @@ def object_files(units: Sequence[tuple[str, tuple[str, ...]]], what: str = "C co
     if cc is None:
         raise CompileError("no C compiler found (set CC, or install gcc, cc or clang)")
     folder = _writable(cache_dir())
+    start = time.perf_counter()
     objects, failed = _objects(cc, [(text, tuple(flags)) for text, flags in units], folder,
                                what)
+    if failed is None and objects.compiled:
+        log.info("compiled %s in %.1f s", what, time.perf_counter() - start)
     if failed is not None:
         raise CompileError(f"compiling with {cc.path} failed: "
                            f"{_summary(failed.stderr or failed.stdout or '')}")
@@ -451,6 +460,8 @@ def _objects(cc: _Compiler, units: list[tuple[str, tuple[str, ...]]], folder: Pa
         objects.append(path)
         if not _object_trusted(path) and all(path != t[2] for t in todo):
             todo.append((text, flags, path))
+    objects = _Objects(objects)
+    objects.compiled = len(todo)
     if todo:
         _announce(what, [(len(t[0]), t[1]) for t in todo], folder)
     width = max(1, min(len(todo), os.cpu_count() or 1))

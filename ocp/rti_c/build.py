@@ -144,7 +144,7 @@ def build_library(src: CSources, *, model_flags: tuple[str, ...] = MODEL_FLAGS,
     units = [(src.model, model_flags), (src.solver, solver_flags)]
     units += [(text, model_flags) for text in src.simd]
     try:
-        return shared_library("rti_c", object_files(units, "the MPC step (rti_c)"))
+        return shared_library("rti_c", object_files(units, "rti_c"))
     except CompileError as exc:
         raise RuntimeError(f"the condensed real-time iteration could not be built: {exc}") \
             from exc
