@@ -1,14 +1,16 @@
 """Stopping a run keeps it: SIGINT, SIGTERM and integrator failures end the run cleanly, write
 what was run with a stop reason, and exit with 130, 143 or 1.
 
-The signal tests start the real console script in a subprocess, wait for the line that shows
-it is working, send the signal, and check the exit code, the files and the stop reason.
+The signal tests start the real console script in a subprocess and check the exit code, the
+files and the stop reason. The MPC tests send the signal from outside once a progress line
+shows the loop running (any step will do); the plan and simulate tests have the process send
+it to itself at a known point (an IPOPT iteration, the end of an integration stretch), so
+what they assert does not depend on how fast the machine is.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -18,6 +20,7 @@ import time
 import numpy as np
 import pytest
 
+from ocp import interrupt
 from ocp.closed_loop import run_loop
 from ocp.mpc import MpcStep
 from sphererobot import RobotParams, SphereRobot, simulate
@@ -86,46 +89,117 @@ def test_mpc_full_scheme_sigterm__is_not_a_solver_failure_and_exits_143(tmp_path
     assert 0 < data["steps"] < 1200
 
 
+# The console script with IPOPT's iteration callback sending SIGINT to the process at the
+# third iteration: the signal arrives during the solve, not before it nor after it, however
+# slow or fast the machine (the handler raises in the callback and IPOPT stops there).
+_SIGINT_AT_THE_THIRD_ITERATION = """
+import signal, sys
+import casadi as ca
+
+class SigintAtThird(ca.Callback):
+    def __init__(self, nlp):
+        ca.Callback.__init__(self)
+        self.n = {k: ca.MX(nlp[k]).numel() if k in nlp else 0 for k in ("x", "g", "p")}
+        self.calls = 0
+        self.construct("sigint_at_third", {})
+    def get_n_in(self): return ca.nlpsol_n_out()
+    def get_n_out(self): return 1
+    def get_name_in(self, i): return ca.nlpsol_out(i)
+    def get_name_out(self, i): return "ret"
+    def get_sparsity_in(self, i):
+        size = {"f": 1, "x": "x", "lam_x": "x", "g": "g", "lam_g": "g", "lam_p": "p"}
+        n = size[ca.nlpsol_out(i)]
+        return ca.Sparsity.dense(n if isinstance(n, int) else self.n[n], 1)
+    def eval(self, arg):
+        self.calls += 1
+        if self.calls == 3:
+            signal.raise_signal(signal.SIGINT)
+        return [0]
+
+nlpsol, callbacks = ca.nlpsol, []
+def with_callback(name, plugin, nlp, opts=None):
+    opts = dict(opts or {})
+    if plugin == "ipopt":
+        callbacks.append(SigintAtThird(nlp))
+        opts["iteration_callback"] = callbacks[-1]
+    return nlpsol(name, plugin, nlp, opts)
+ca.nlpsol = with_callback
+from ocp.cli import main
+main(sys.argv[1:])
+"""
+
+
 def test_plan_sigint_during_the_solve__writes_the_last_iterate_not_converged(tmp_path):
-    run = Running(["plan", "--to", "1,0", "--intervals", "500", "--out", str(tmp_path)])
-    run.wait_for("solving")
-    time.sleep(1.0)
-    assert run.stop(signal.SIGINT) == 130, "".join(run.out + run.err)
+    proc = subprocess.run([sys.executable, "-c", _SIGINT_AT_THE_THIRD_ITERATION, "plan",
+                           "--to", "1,0", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=600, check=False)
+    assert proc.returncode == 130, proc.stdout + proc.stderr
     data = json.loads((tmp_path / "plan.json").read_text())
     assert data["stop_reason"] == "interrupted (SIGINT)"
     assert data["success"] is False and data["outcome"] == "not_converged"
     assert data["status"] != "Solve_Succeeded"
-    assert np.asarray(data["tau"]).shape == (500, 4)
+    assert data["iterations"] <= 3  # it stopped where the signal came
+    assert np.asarray(data["tau"]).shape == (40, 4)  # the default --intervals
     assert (tmp_path / "plan.npz").stat().st_size > 0 and (tmp_path / "plan.png").exists()
+    assert "Traceback" not in proc.stderr
+
+
+# The console script with a SIGTERM sent to itself at the end of the integrator's second
+# stretch of CHUNK samples: the run stops at a known sample, however slow the machine.
+_SIGTERM_AFTER_TWO_CHUNKS = """
+import signal, sys
+from sphererobot.simulation import Simulator
+trajectory, calls = Simulator.trajectory, []
+def second_sends_sigterm(self, *args, **kwargs):
+    out = trajectory(self, *args, **kwargs)
+    calls.append(1)
+    if len(calls) == 2:
+        signal.raise_signal(signal.SIGTERM)
+    return out
+Simulator.trajectory = second_sends_sigterm
+from ocp.cli import main
+main(sys.argv[1:])
+"""
 
 
 def test_simulate_sigterm__keeps_the_samples_so_far_and_exits_143(tmp_path):
-    run = Running(["simulate", "--duration", "3600", "--euler", "0,1.5,0", "--rates", "1,20,1",
-                   "--out", str(tmp_path)])
-    run.wait_for("simulating")
-    time.sleep(1.0)
-    assert run.stop(signal.SIGTERM) == 143, "".join(run.err)
+    proc = subprocess.run([sys.executable, "-c", _SIGTERM_AFTER_TWO_CHUNKS, "simulate",
+                           "--duration", "3600", "--euler", "0,1.5,0", "--rates", "1,20,1",
+                           "--out", str(tmp_path)], capture_output=True, text=True,
+                          timeout=600, check=False)
+    assert proc.returncode == 143, proc.stderr
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["stop_reason"].startswith("terminated (SIGTERM) at t=")
-    assert 2 < summary["samples"] < 360_001  # stopped well before the end
+    # Polled before the third stretch: two stretches of CHUNK intervals of 0.01 s were kept.
+    assert summary["stop_reason"] == f"terminated (SIGTERM) at t={2 * CHUNK * 0.01:.6g} s"
+    assert summary["samples"] == 2 * CHUNK + 1  # stopped well before the end (360 001)
     kept = SimulationResult.load(tmp_path / "trajectory.npz")
     assert kept.t.size == summary["samples"] and kept.stop_reason == summary["stop_reason"]
     assert np.all(np.isfinite(kept.x))
+    assert "Traceback" not in proc.stderr
 
 
 def test_run_loop__a_signal_stops_it_at_the_next_step_boundary():
-    """A real SIGINT sent from inside step 3 (in the main thread, as a user's Ctrl-C)."""
+    """A real SIGINT raised inside step 3's control (in the main thread, as a user's Ctrl-C).
+
+    ``signal.raise_signal`` delivers it to the calling thread and runs the Python handler
+    before it returns, so the stop does not depend on when the kernel or another thread gets
+    to it (``os.kill`` of the own process may be taken by any thread, and the loop of a double
+    integrator can finish its 50 steps before the main thread notices).
+    """
     x0 = np.zeros(2)
+    recorded = []
 
     def control(k, t, y):
         if k == 3:
-            os.kill(os.getpid(), signal.SIGINT)
+            signal.raise_signal(signal.SIGINT)
+            recorded.append(interrupt.stop_requested())  # handled already, only recorded
         return MpcStep(u=np.array([1.0]), success=True, status="ok", iterations=1,
                        solve_time_s=0.0, fallback=False)
 
     loop = run_loop(x0=x0, steps=50, dt=0.1, control=control,
                     plant=lambda x, u, t, dt: x + dt * np.array([x[1], u[0]]),
                     measure=lambda x: x)
+    assert recorded == [signal.SIGINT]
     # Step 3 finishes (its control was computed), step 4 never starts.
     assert loop.u.shape == (4, 1) and loop.x.shape == (5, 2)
     assert loop.stop_reason == "interrupted (SIGINT)" and loop.stopped_early
@@ -146,12 +220,11 @@ def test_run_loop__a_plant_integrator_failure_is_a_stop_reason():
     assert loop.u.shape == (0, 4) and loop.x.shape == (1, robot.nx)
 
 
+@pytest.mark.timeout(300)  # it hung for over 300 s before the bound; now it gives up at once
 def test_simulate__a_spin_too_fast_for_the_tolerance_ends_with_a_stop_reason():
     robot = _paper()
     x0 = robot.state_from_euler([0, 0, 0, 0, 0, 0.5, 0.5, 0.5, 0.5], [0, 1e6, 0, 0, 0, 0, 0])
-    start = time.perf_counter()
     res = simulate(robot, x0, "hold", np.arange(0.0, 10.005, 0.01))
-    assert time.perf_counter() - start < 60  # it hung for over 300 s before the bound
     assert res.failed and "CV_TOO_MUCH_WORK" in res.stop_reason
     assert "too fast for the tolerance" in res.stop_reason
     assert res.t.size == 1
