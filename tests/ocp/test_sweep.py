@@ -66,13 +66,23 @@ def test_run_sweep__rows_are_the_known_answers():
     assert q.shape == (3, 21) and np.allclose(q[:, -1], t["distance"])
 
 
+# A time limit that only the hanging case reaches: a case that runs solves a double
+# integrator in milliseconds (its solver built in the process beforehand), so even a slow,
+# loaded machine stays far below it.
+LIMIT_S = 2.0
+
+
 def test_run_sweep__failed_case_recorded_and_sweep_goes_on(tmp_path):
+    worker_cache(("di-rest-to-rest",), _rest_to_rest_solver)  # no case pays the build
     cases = _cases(5, extra={1: {"raise": True}, 3: {"hang": True}})
-    result = run_sweep(plan_case, cases, serial=True, time_limit_s=0.5, out=tmp_path,
+    result = run_sweep(plan_case, cases, serial=True, time_limit_s=LIMIT_S, out=tmp_path,
                        criterion=lambda row: "too far" if row["distance"] > 1.5 else None)
     t = result.table.set_index("case_id")
     assert t.loc[1, "status"] == "error" and "RuntimeError: case 1 refuses" in t.loc[1, "reason"]
-    assert t.loc[3, "status"] == "timeout" and 0.5 <= t.loc[3, "elapsed_s"] < 2.0
+    assert t.loc[3, "status"] == "timeout"
+    assert t.loc[3, "reason"] == f"exceeded the time limit of {LIMIT_S:g} s"
+    # Stopped at the limit, not before; and not left to hang (the timer interrupts the case).
+    assert LIMIT_S <= t.loc[3, "elapsed_s"] < 10 * LIMIT_S
     ran = t.drop(index=[1, 3])
     expect = np.where(ran["distance"] > 1.5, "failed", "ok")
     assert list(ran["status"]) == list(expect)
@@ -159,12 +169,15 @@ def test_run_sweep__serial_equals_distributed_on_two_workers():
     cloudpickle = pytest.importorskip("cloudpickle")
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # workers cannot import tests
     cases = _cases(8, extra={2: {"raise": True}, 5: {"hang": True}})
-    serial = run_sweep(plan_case, cases, serial=True, time_limit_s=1.0)
+    # Only the hanging case reaches the limit: a case that runs takes milliseconds, the first
+    # on a worker a fraction of a second with the solver's build (1 s was reached under load).
+    limit = 10.0
+    serial = run_sweep(plan_case, cases, serial=True, time_limit_s=limit)
     with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None,
                       silence_logs=logging.ERROR) as cluster:
         # an existing cluster by its address, as --scheduler tcp://HOST:PORT gives it
         dist = run_sweep(plan_case, cases, scheduler=cluster.scheduler_address,
-                         time_limit_s=1.0)
+                         time_limit_s=limit)
     assert dist.workers == 2
     assert serial.comparable().equals(dist.comparable())
     assert list(dist.table["status"]).count("ok") == 6
