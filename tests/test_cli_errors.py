@@ -6,7 +6,6 @@ from __future__ import annotations
 import logging
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -33,13 +32,13 @@ def _one_error_line(capsys) -> str:
                                      ["export"], ["demo"]])
 @pytest.mark.parametrize("kind", ["file", "empty", "under a file"])
 def test_out__a_file_empty_or_unwritable_is_exit_2_before_the_work(tmp_path, capsys, command,
-                                                                   kind):
+                                                                   kind, no_work):
     afile = tmp_path / "afile"
     afile.write_text("x")
     out = {"file": str(afile), "empty": "", "under a file": str(afile / "sub")}[kind]
-    start = time.perf_counter()
-    assert cli([*command, "--out", out]) == 2
-    assert time.perf_counter() - start < 5
+    code = cli([*command, "--out", out])
+    assert no_work == []  # no solver, integrator or compiler was started
+    assert code == 2
     line = _one_error_line(capsys)
     assert line.startswith("error:") and "--out" in line
     assert {"file": "is a file", "empty": "is empty", "under a file": "is a file"}[kind] in line

@@ -4,7 +4,6 @@ limit and exit 2; runs that would do nothing are refused."""
 from __future__ import annotations
 
 import re
-import time
 
 import numpy as np
 import pytest
@@ -44,11 +43,11 @@ def cli(argv) -> int:
     (["demo", "--duration", "1e9"], "<= 600 (the limit)"),
 ])
 def test_cli_limits__refused_up_front_with_one_line_naming_the_limit(tmp_path, capsys, argv,
-                                                                     fragment):
+                                                                     fragment, no_work):
     out = tmp_path / ("o.gif" if argv[0] == "animate" else "o")
-    start = time.perf_counter()
-    assert cli([*argv, "--out", str(out)]) == 2
-    assert time.perf_counter() - start < 5  # before any build or solve
+    code = cli([*argv, "--out", str(out)])
+    assert no_work == []  # refused before any build or solve
+    assert code == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:"), lines
     assert fragment in lines[0]
