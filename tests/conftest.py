@@ -52,28 +52,29 @@ def pytest_collection_modifyitems(config, items):  # noqa: ARG001 (pytest's sign
 
 # -- shared objects -------------------------------------------------------------------------
 @pytest.fixture(scope="session")
-def paper_robot() -> SphereRobot:
-    """``SphereRobot(RobotParams.paper(), "quaternion")``, the robot most tests use."""
+def robot() -> SphereRobot:
+    """``SphereRobot(RobotParams.paper(), "quaternion")``, the robot most tests use (a module
+    that needs another defines its own ``robot``)."""
     return SphereRobot(RobotParams.paper(), "quaternion")
 
 
 @pytest.fixture(scope="session")
-def rti_tracker(paper_robot):
+def rti_tracker(robot):
     """The default tracker (``TrackingSpec()``: RTI, its default horizon) of the paper robot.
 
     Only for runs through ``track`` / ``run_tracking_loop``, which reset it first.
     """
     from ocp.rolling.tracking import TrackingSpec, build_tracker
 
-    return build_tracker(paper_robot, TrackingSpec())
+    return build_tracker(robot, TrackingSpec())
 
 
 @pytest.fixture(scope="session")
-def short_tracker(paper_robot):
-    """``build_tracker(paper_robot, TrackingSpec(intervals=10))``; runs reset it, as above."""
+def short_tracker(robot):
+    """``build_tracker(robot, TrackingSpec(intervals=10))``; runs reset it, as above."""
     from ocp.rolling.tracking import TrackingSpec, build_tracker
 
-    return build_tracker(paper_robot, TrackingSpec(intervals=10))
+    return build_tracker(robot, TrackingSpec(intervals=10))
 
 
 # -- "before any work" ----------------------------------------------------------------------

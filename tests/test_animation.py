@@ -79,9 +79,8 @@ def test_animate_simulation__gif_has_one_frame_per_tick_and_the_robot_moves(roll
     assert all(m.sum() > 500 for m in moved), [int(m.sum()) for m in moved]
 
 
-def test_animate_robot_at_rest__only_the_title_changes(tmp_path):
+def test_animate_robot_at_rest__only_the_title_changes(robot, tmp_path):
     # The check above can fail: a robot that stays still gives the same picture every frame.
-    robot = SphereRobot(RobotParams.paper(), "quaternion")
     x0 = robot.state_from_rotation(np.eye(3), d=[0.5] * 4)
     still = simulate(robot, x0, "hold", np.linspace(0.0, 0.5, 6))
     frames = _frames(animate(_traj(still), tmp_path / "still.gif", fps=10, view="fixed"))
@@ -142,8 +141,7 @@ def test_scene__floor_grid_trail_and_time_label(rolling):
         plt.close(sc.fig)
 
 
-def test_scene__masses_that_meet_share_one_label_and_differ_in_size():
-    robot = SphereRobot(RobotParams.paper(), "quaternion")
+def test_scene__masses_that_meet_share_one_label_and_differ_in_size(robot):
     # Figure 4's start: mass 1 on the shell, masses 2-4 together at the centre.
     x0 = robot.state_from_euler([0.0, np.pi / 2, np.pi / 2, 0, 0, 1.0, 0, 0, 0], [0] * 7)
     res = simulate(robot, x0, "hold", np.linspace(0.0, 0.2, 3))

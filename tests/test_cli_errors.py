@@ -147,8 +147,7 @@ def test_from_csv__a_first_row_that_is_not_a_header_is_an_error(tmp_path, text, 
         from_csv(path, speed=0.3)
 
 
-def test_simulate_api__a_quaternion_scaled_by_1e200_is_refused_naming_its_norm():
-    robot = SphereRobot(RobotParams.paper(), "quaternion")
+def test_simulate_api__a_quaternion_scaled_by_1e200_is_refused_naming_its_norm(robot):
     x0 = robot.state_from_rotation(np.eye(3), position=(0, 0), d=[0.5] * 4)
     x0[0:4] *= 1e200
     with pytest.raises(ValueError, match="quaternion .* has norm 1e\\+200"):

@@ -136,13 +136,11 @@ def test_plan_solver_choices__are_the_planner_solvers():
     assert SOLVER_CHOICES == PLAN_SOLVERS
 
 
-def test_runs_api__what_the_command_does_a_notebook_can_do(tmp_path):
+def test_runs_api__what_the_command_does_a_notebook_can_do(robot, tmp_path):
     """The command is a thin parser over ocp.rolling.runs: the same calls give the same files."""
     from ocp.rolling.planning import RollTask, build_planner
     from ocp.rolling.runs import plan_roll, save_plan
-    from sphererobot import SphereRobot
 
-    robot = SphereRobot(RobotParams.paper(), "quaternion")
     planner = build_planner(robot, RollTask(target=(1.0, 0.0), horizon=4.0, intervals=20))
     plan, stop = plan_roll(planner, verify=True)
     assert stop is None and plan.success and plan.verify["miss_to_target_m"] < 1e-2

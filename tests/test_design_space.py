@@ -75,8 +75,7 @@ def test_second_design_through_p__equals_a_model_built_for_it(orientation):
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=name)
 
 
-def test_default_p__keeps_every_existing_call_working():
-    robot = SphereRobot(RobotParams.paper())
+def test_default_p__keeps_every_existing_call_working(robot):
     x = robot.state_from_rotation(np.eye(3), d=[0.2, 0.4, 0.6, 0.8], omega_body=[0.1, 0, 0])
     explicit = np.array(robot.F(x, [1, 0, 0, 0], 0.05, robot.p_default))
     np.testing.assert_array_equal(np.array(robot.F(x, [1, 0, 0, 0], 0.05)), explicit)
@@ -87,9 +86,8 @@ def test_default_p__keeps_every_existing_call_working():
     assert isinstance(robot.f, ca.Function)
 
 
-def test_planner_for_a_second_design__solves_it_without_a_rebuild_or_a_compile():
+def test_planner_for_a_second_design__solves_it_without_a_rebuild_or_a_compile(robot):
     task = RollTask(target=(1.0, 0.5), horizon=4.0, intervals=20)
-    robot = SphereRobot(RobotParams.paper())
     planner = build_planner(robot, task)
     reset_compile_stats()
     lighter = RobotParams.paper().replace(moving_mass=0.3, torque_limit=4.0, rail_max=0.95)
@@ -107,9 +105,9 @@ def test_planner_for_a_second_design__solves_it_without_a_rebuild_or_a_compile()
     assert abs(own.result.cost - via_params.result.cost) > 1e-3 * own.result.cost
 
 
-def test_planner_on_a_slope__uses_the_floor_given_at_solve_time():
+def test_planner_on_a_slope__uses_the_floor_given_at_solve_time(robot):
     task = RollTask(target=(1.0, 0.0), horizon=4.0, intervals=20)
-    planner = build_planner(SphereRobot(RobotParams.paper()), task)
+    planner = build_planner(robot, task)
     slope = Floor(slope_deg=2.0, heading_deg=180.0)  # downhill is -x: the roll climbs
     uphill = planner.solve(floor=slope)
     assert uphill.success and uphill.floor == slope
@@ -120,8 +118,7 @@ def test_planner_on_a_slope__uses_the_floor_given_at_solve_time():
     assert flat["miss_to_target_m"] > 0.02
 
 
-def test_tracker__predictor_params_set_apart_from_the_plant():
-    robot = SphereRobot(RobotParams.paper())
+def test_tracker__predictor_params_set_apart_from_the_plant(robot):
     tracker = build_tracker(robot, TrackingSpec(intervals=10, dt=0.05))
     ref = circle(0.6, speed=0.3)
     heavy = RobotParams.paper().replace(moving_mass=0.3, shell_mass=1.2)
@@ -134,8 +131,8 @@ def test_tracker__predictor_params_set_apart_from_the_plant():
     assert np.abs(matched.tau - nominal.tau).max() > 1e-3
 
 
-def test_tracker__refuses_a_second_thread_while_running():
-    tracker = build_tracker(SphereRobot(RobotParams.paper()), TrackingSpec(intervals=10))
+def test_tracker__refuses_a_second_thread_while_running(short_tracker):
+    tracker = short_tracker  # TrackingSpec(intervals=10): the lock is released below
     errors = []
     tracker.lock.acquire()  # as a run in another thread holds it
     try:

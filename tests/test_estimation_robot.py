@@ -16,7 +16,6 @@ from ocp.rolling.estimation import (
 from ocp.rolling.planning import rest_state
 from ocp.rolling.references import benchmark_path
 from ocp.rolling.tracking import TrackingSpec, build_tracker
-from sphererobot import RobotParams, SphereRobot
 from sphererobot.plant import Plant
 from sphererobot.sensors import Sensors, SensorSpec
 
@@ -25,11 +24,6 @@ def _vec(dm) -> np.ndarray:
     """A CasADi result as a flat numpy vector."""
     return np.asarray(dm, dtype=float).ravel()
 
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return SphereRobot(RobotParams.paper(), "quaternion")
 
 
 def test_error_state__plus_keeps_a_unit_quaternion_and_minus_inverts_it(robot):

@@ -106,11 +106,6 @@ needs_params = pytest.mark.skipif(not _PARAMS_API,
                                   reason="needs the model's parameters as an input")
 
 
-@pytest.fixture(scope="module")
-def robot():
-    return SphereRobot(RobotParams.paper(), "quaternion")
-
-
 @needs_params
 def test_identify__recovers_moving_mass_and_shell_inertia_from_an_excitation_run(robot):
     p = robot.params

@@ -23,7 +23,7 @@ import pytest
 from ocp import interrupt
 from ocp.closed_loop import run_loop
 from ocp.mpc import MpcStep
-from sphererobot import RobotParams, SphereRobot, simulate
+from sphererobot import simulate
 from sphererobot.plant import Plant
 from sphererobot.simulation import CHUNK, SimulationResult
 
@@ -55,10 +55,6 @@ class Running:
         code = self.proc.wait(timeout)
         time.sleep(0.1)  # let the reader threads drain
         return code
-
-
-def _paper():
-    return SphereRobot(RobotParams.paper(), "quaternion")
 
 
 def test_mpc_sigint__ends_the_loop_writes_the_run_and_exits_130(tmp_path):
@@ -206,8 +202,7 @@ def test_run_loop__a_signal_stops_it_at_the_next_step_boundary():
     np.testing.assert_allclose(loop.x[-1], [0.06, 0.4])  # the double integrator, 4 steps of 1
 
 
-def test_run_loop__a_plant_integrator_failure_is_a_stop_reason():
-    robot = _paper()
+def test_run_loop__a_plant_integrator_failure_is_a_stop_reason(robot):
     plant = Plant(robot, tol=1e-30)  # cvodes refuses the accuracy asked: CV_TOO_MUCH_ACC
     x0 = robot.state_from_rotation(np.eye(3), position=(0, 0), d=[0.5] * 4)
     loop = run_loop(x0=x0, steps=5, dt=0.05, plant=lambda x, u, t, dt: plant.step(x, u, dt),
@@ -221,8 +216,7 @@ def test_run_loop__a_plant_integrator_failure_is_a_stop_reason():
 
 
 @pytest.mark.timeout(300)  # it hung for over 300 s before the bound; now it gives up at once
-def test_simulate__a_spin_too_fast_for_the_tolerance_ends_with_a_stop_reason():
-    robot = _paper()
+def test_simulate__a_spin_too_fast_for_the_tolerance_ends_with_a_stop_reason(robot):
     x0 = robot.state_from_euler([0, 0, 0, 0, 0, 0.5, 0.5, 0.5, 0.5], [0, 1e6, 0, 0, 0, 0, 0])
     res = simulate(robot, x0, "hold", np.arange(0.0, 10.005, 0.01))
     assert res.failed and "CV_TOO_MUCH_WORK" in res.stop_reason
@@ -230,8 +224,7 @@ def test_simulate__a_spin_too_fast_for_the_tolerance_ends_with_a_stop_reason():
     assert res.t.size == 1
 
 
-def test_simulate__the_step_budget_ends_the_run_with_a_stop_reason():
-    robot = _paper()
+def test_simulate__the_step_budget_ends_the_run_with_a_stop_reason(robot):
     x0 = robot.state_from_euler([0, 1.5, 0, 0, 0, 0.5, 0.5, 0.5, 0.5], [1, 20, 1, 0, 0, 0, 0])
     t = np.arange(0.0, 20.005, 0.01)
     res = simulate(robot, x0, "hold", t, max_steps=2000)
@@ -241,8 +234,7 @@ def test_simulate__the_step_budget_ends_the_run_with_a_stop_reason():
     np.testing.assert_allclose(res.x, full.x, atol=1e-8)  # what was kept is the real run
 
 
-def test_simulate__stop_is_polled_between_chunks():
-    robot = _paper()
+def test_simulate__stop_is_polled_between_chunks(robot):
     x0 = robot.state_from_euler([0, 1.5, 0, 0, 0, 0.5, 0.5, 0.5, 0.5], [0, 2, 0, 0, 0, 0, 0])
     calls = []
 

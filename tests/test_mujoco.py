@@ -18,18 +18,12 @@ from closed_loop_cases import rms, run_closed_loop
 
 from ocp.rolling.planning import rest_state
 from ocp.rolling.references import circle
-from ocp.rolling.tracking import TrackingSpec, build_tracker
 from sphererobot import RobotParams, SphereRobot
 from sphererobot.geometry import RAIL_DIRECTIONS
 from sphererobot.plant import Plant
 
 mujoco = pytest.importorskip("mujoco")
 from sphererobot.mujoco import MujocoOptions, MujocoPlant, mjcf, replay_mujoco  # noqa: E402
-
-
-@pytest.fixture(scope="module")
-def robot() -> SphereRobot:
-    return SphereRobot(RobotParams.paper(), "quaternion")
 
 
 @pytest.fixture(scope="module")
@@ -199,8 +193,8 @@ def test_step_and_replay__bad_input_raises_naming_it(robot, mj_plant) -> None:
 # -- closed loop and plans (slow: 10 s runs, a planner build) --------------------------------
 
 @pytest.fixture(scope="module")
-def tracker(robot):
-    return build_tracker(robot, TrackingSpec())
+def tracker(rti_tracker):
+    return rti_tracker  # TrackingSpec(); run_closed_loop resets and warms it up
 
 
 @pytest.mark.slow

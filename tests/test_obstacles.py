@@ -15,7 +15,7 @@ from ocp.rolling.planning import RollTask, build_planner, holding_slope
 from ocp.rolling.terrain import Obstacle, clearance, load_obstacles
 from ocp.solvers import SolverOptions, build_solver
 from ocp.transcription import MultipleShooting, transcribe
-from sphererobot import RobotParams, SphereRobot, simulate
+from sphererobot import RobotParams, simulate
 
 DISC = (0.75, 0.05, 0.3)  # centre between the nodes x = 0.5 and x = 1.0 of the straight line
 
@@ -95,8 +95,7 @@ def test_loaders__bad_files_say_what_is_wrong(tmp_path, text, suffix, match):
 
 
 @pytest.fixture(scope="module")
-def paper_planner():
-    robot = SphereRobot(RobotParams.paper(), "quaternion")
+def paper_planner(robot):
     # 4 sub-steps and a rail range inside the rails: the open-loop replay stays on the plan.
     task = RollTask(target=(3.0, 0.0), horizon=6.0, substeps=4, rail_range=(0.05, 0.95),
                     obstacles=(Obstacle(x=1.5, y=0.1, radius=0.2),))
@@ -133,11 +132,10 @@ def test_plan__start_or_target_inside_an_obstacle_is_refused(paper_planner, what
             planner.solve(x0)
 
 
-def test_tracker__keeps_clear_of_an_obstacle_the_reference_runs_into():
+def test_tracker__keeps_clear_of_an_obstacle_the_reference_runs_into(robot):
     from ocp.rolling.references import line
     from ocp.rolling.tracking import TrackingSpec, build_tracker, track
 
-    robot = SphereRobot(RobotParams.paper(), "quaternion")
     obs = (Obstacle(x=1.5, y=1.1, radius=0.2),)
     reference = line(3.0, speed=0.4)
     t = np.linspace(0.0, 9.0, 181)

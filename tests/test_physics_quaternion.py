@@ -102,8 +102,7 @@ def test_quaternion_form__conserves_energy_and_rolls_exactly_at_random_states():
         assert abs(xs[0:4] @ xdot[0:4]) <= 1e-14
 
 
-def test_quaternion_norm__attracted_back_to_one_off_the_unit_sphere():
-    robot = SphereRobot(RobotParams.paper(), "quaternion")
+def test_quaternion_norm__attracted_back_to_one_off_the_unit_sphere(robot):
     rng = np.random.default_rng(62)
     xs = random_state(robot, rng, robot.params)
     for scale in (0.9, 1.1):
@@ -114,8 +113,7 @@ def test_quaternion_norm__attracted_back_to_one_off_the_unit_sphere():
 
 
 # -- through the Euler singularity --------------------------------------------------------------
-def test_small_rocking__period_matches_pendulum_formula_quaternion_rail1_down():
-    robot = SphereRobot(RobotParams.paper(), "quaternion")
+def test_small_rocking__period_matches_pendulum_formula_quaternion_rail1_down(robot):
     rot = np.diag([1.0, -1.0, -1.0])  # Rx(pi): rail 1 straight down, sin(theta) = 0
     for l in (0.3, 0.8):
         measured, expected = measured_rocking_period(robot, rot, rail=0, l=l)

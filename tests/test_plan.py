@@ -23,11 +23,6 @@ VELOCITIES = ("wx", "wy", "wz", "d1_dot", "d2_dot", "d3_dot", "d4_dot")
 
 
 @pytest.fixture(scope="module")
-def robot() -> SphereRobot:
-    return SphereRobot(RobotParams.paper(), "quaternion")
-
-
-@pytest.fixture(scope="module")
 def planner(robot):
     return build_planner(robot, RollTask(**REFERENCE), "ipopt")
 

@@ -13,13 +13,11 @@ from reference_lagrange import LagrangeReference, RefParams
 from scipy.integrate import solve_ivp
 
 from ocp.rolling import RollTask, build_planner
-from sphererobot import RobotParams, SphereRobot
 from sphererobot.geometry import quaternion_to_euler
 
 
 @pytest.fixture(scope="module")
-def planned():
-    robot = SphereRobot(RobotParams.paper(), "quaternion")
+def planned(robot):
     # A tilted rest pose (balanced masses), so that Euler angles are valid along the roll.
     start = robot.state_from_euler([0.3, 1.2, -0.4, 0.0, 0.0, 0.45, 0.45, 0.45, 0.45], [0] * 7)
     plan = build_planner(robot, RollTask(target=(1.0, 0.5), horizon=4.0)).solve(start)

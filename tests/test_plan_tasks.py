@@ -6,12 +6,6 @@ import numpy as np
 import pytest
 
 from ocp.rolling import RollTask, build_planner, line, replay
-from sphererobot import RobotParams, SphereRobot
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return SphereRobot(RobotParams.paper(), "quaternion")
 
 
 def test_path_following__stays_near_the_path_and_ends_at_rest_at_its_end(robot):

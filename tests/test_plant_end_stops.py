@@ -15,16 +15,10 @@ from closed_loop_cases import rms, run_closed_loop
 
 from ocp.rolling.planning import rest_state
 from ocp.rolling.references import circle
-from ocp.rolling.tracking import TrackingSpec, build_tracker
 from sphererobot import RobotParams, SphereRobot
 from sphererobot.plant import Plant
 
 PUSH = (3.0, 3.0, 0.0)  # at 3 s, 3 N along +x for 0.2 s: drives two masses into their stops
-
-
-@pytest.fixture(scope="module")
-def robot() -> SphereRobot:
-    return SphereRobot(RobotParams.paper(), "quaternion")
 
 
 @pytest.fixture(scope="module")
@@ -168,11 +162,11 @@ def test_plant__bad_end_stop_raises_naming_it(robot) -> None:
 
 
 @pytest.mark.slow
-def test_plant__push_into_stops_tracks_like_mujoco(robot) -> None:
+def test_plant__push_into_stops_tracks_like_mujoco(robot, rti_tracker) -> None:
     pytest.importorskip("mujoco")
     from sphererobot.mujoco import MujocoPlant
 
-    tracker = build_tracker(robot, TrackingSpec())
+    tracker = rti_tracker  # TrackingSpec(); run_closed_loop resets and warms it up
     reference = circle(0.6, speed=0.3)
     runs = {}
     for name, plant in [("momentum", Plant(robot, tol=1e-10)),

@@ -16,17 +16,12 @@ from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
 from ocp.rolling import RollTask, build_planner, figure_eight  # noqa: E402
 from ocp.rolling.plots import plan_figure, plot_plan_masses, plot_plan_torques  # noqa: E402
-from ocp.rolling.tracking import TrackingResult, TrackingSpec, build_tracker, track  # noqa: E402
+from ocp.rolling.tracking import TrackingResult, track  # noqa: E402
 from ocp.rolling.tracking_plots import compare_tracking, tracking_figure  # noqa: E402
 from sphererobot import RobotParams, SphereRobot, simulate  # noqa: E402
 from sphererobot.plotting import energy_balance, plot_energy, plot_masses  # noqa: E402
 
 PUSH = (0.3, 3.0, 0.0)
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return SphereRobot(RobotParams.paper(), "quaternion")
 
 
 @pytest.fixture(scope="module")
@@ -38,9 +33,8 @@ def plan(robot):
 
 
 @pytest.fixture(scope="module")
-def tracked(robot):
-    tracker = build_tracker(robot, TrackingSpec(scheme="rti"))
-    return track(tracker, figure_eight(0.6, speed=0.3), duration=1.0, push=PUSH, progress=False)
+def tracked(rti_tracker):
+    return track(rti_tracker, figure_eight(0.6, speed=0.3), duration=1.0, push=PUSH, progress=False)
 
 
 @pytest.fixture(autouse=True)

@@ -3,14 +3,9 @@
 import numpy as np
 import pytest
 
-from sphererobot import RobotParams, SphereRobot
+from sphererobot import RobotParams
 from sphererobot.rails import RAIL_TOLERANCE, check_rails, rail_tolerance, rail_violation
 from sphererobot.simulation import check_start
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return SphereRobot(RobotParams.paper())
 
 
 def test_rail_tolerance__is_relative_to_the_radius():

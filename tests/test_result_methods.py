@@ -6,13 +6,11 @@ import numpy as np
 
 from ocp.rolling.planning import Plan, RollTask, build_planner
 from ocp.rolling.references import line
-from ocp.rolling.tracking import TrackingResult, TrackingSpec, build_tracker, track
-from sphererobot import RobotParams, SphereRobot
+from ocp.rolling.tracking import TrackingResult, track
 from sphererobot.floor import Floor
 
 
-def test_plan__saves_and_loads_itself(tmp_path):
-    robot = SphereRobot(RobotParams.paper())
+def test_plan__saves_and_loads_itself(robot, tmp_path):
     plan = build_planner(robot, RollTask(target=(0.5, 0.2), horizon=3.0, intervals=15)).solve(
         floor=Floor(slope_deg=1.0, heading_deg=30.0))
     plan.save(tmp_path)
@@ -24,9 +22,8 @@ def test_plan__saves_and_loads_itself(tmp_path):
     assert back.task.end_point == plan.task.end_point
 
 
-def test_tracking_result__saves_and_loads_itself(tmp_path):
-    tracker = build_tracker(SphereRobot(RobotParams.paper()), TrackingSpec(intervals=10))
-    result = track(tracker, line(1.0, speed=0.3), duration=0.5)
+def test_tracking_result__saves_and_loads_itself(tmp_path, short_tracker):
+    result = track(short_tracker, line(1.0, speed=0.3), duration=0.5)
     for name in ("run.json", "run.npz"):
         result.save(tmp_path / name)
         back = TrackingResult.load(tmp_path / name)

@@ -20,7 +20,7 @@ from ocp.rolling.references import line
 from ocp.rolling.results_io import load_plan, load_tracking
 from ocp.rolling.runs import save_plan
 from ocp.rolling.tracking import TrackingSpec, build_tracker, track
-from sphererobot import RobotParams, SimulationResult, SphereRobot, simulate
+from sphererobot import RobotParams, SimulationResult, simulate
 from sphererobot.results import load_trajectory
 
 
@@ -28,11 +28,6 @@ def _same(a, b, name: str) -> None:
     a_, b_ = np.asarray(a), np.asarray(b)
     assert a_.shape == b_.shape and a_.dtype.kind == b_.dtype.kind, name
     assert np.array_equal(a_, b_), name
-
-
-@pytest.fixture(scope="module")
-def robot() -> SphereRobot:
-    return SphereRobot(RobotParams.paper())
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 
-from sphererobot import RobotParams, SphereRobot
 from sphererobot.sensors import SensorModel, Sensors, SensorSpec
 
 
@@ -15,11 +14,6 @@ def _vec(dm) -> np.ndarray:
     """A CasADi result as a flat numpy vector."""
     return np.asarray(dm, dtype=float).ravel()
 
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return SphereRobot(RobotParams.paper(), "quaternion")
 
 
 def _state(robot):

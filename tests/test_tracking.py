@@ -24,13 +24,8 @@ PUSH = (1.0, 0.0, 3.0)  # at 1 s, 3 N across the line for 0.1 s
 
 
 @pytest.fixture(scope="module")
-def robot() -> SphereRobot:
-    return SphereRobot(RobotParams.paper(), "quaternion")
-
-
-@pytest.fixture(scope="module")
-def tracker(robot):
-    return build_tracker(robot, TrackingSpec(scheme="rti"))
+def tracker(rti_tracker):
+    return rti_tracker  # TrackingSpec(scheme="rti"), the default; each track() resets it
 
 
 @pytest.fixture(scope="module")

@@ -20,12 +20,7 @@ import pytest
 import ocp
 from ocp.integrators import compiled_step, make_step, rk4_step_jacobian
 from ocp.rolling.tracking import TrackingSpec, build_tracker, tracking_residuals
-from sphererobot import RobotParams, SphereRobot
-
-
-@pytest.fixture(scope="module")
-def robot() -> SphereRobot:
-    return SphereRobot(RobotParams.paper(), "quaternion")
+from sphererobot import SphereRobot
 
 
 def _random_state(robot: SphereRobot, rng: np.random.Generator) -> np.ndarray:

@@ -270,13 +270,11 @@ def test_options__reject_bad_values(kwargs):
 # -- the robot's tracker ----------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def robot_case():
+def robot_case(robot):
     from ocp.rolling.planning import rest_state
     from ocp.rolling.references import benchmark_path
     from ocp.rolling.tracking import TrackingSpec, build_tracker
-    from sphererobot import RobotParams, SphereRobot
 
-    robot = SphereRobot(RobotParams.paper(), "quaternion")
     tracker = build_tracker(robot, TrackingSpec(rail_range=(0.01, 0.9), torque_limit=5.0))
     controller = CondensedRtiController(tracker.controller.transcription)
     x0 = rest_state(robot, rail_range=tracker.rail_range)

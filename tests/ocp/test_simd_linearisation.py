@@ -14,7 +14,6 @@ import pytest
 import ocp
 from ocp.integrators import JACOBIAN_BLOCKS, make_step, mapped_linearisation
 from ocp.simd import mapped_reference, mapped_source
-from sphererobot import RobotParams, SphereRobot
 
 
 def _pendulum(erf: bool = False) -> ca.Function:
@@ -58,8 +57,7 @@ def test_mapped_linearisation__every_stage_equals_casadi_ad_of_the_step(n):
     assert float(np.abs(np.array(ca.densify(out[2]))).max()) > 0.5  # not all zero
 
 
-def test_mapped_linearisation__on_the_robot_equals_casadi_ad_to_1e_10():
-    robot = SphereRobot(RobotParams.paper(), "quaternion")
+def test_mapped_linearisation__on_the_robot_equals_casadi_ad_to_1e_10(robot):
     rng = np.random.default_rng(3)
     n = 5
     X = np.zeros((robot.nx, n))
