@@ -38,8 +38,22 @@ FAST_MODULES = {
     "test_rails.py",
     "test_limits.py",
     "test_layering.py",
+    "test_cli_errors.py",
 }
-FAST_TESTS: tuple[str, ...] = ()
+FAST_TESTS: tuple[str, ...] = (
+    "ocp/test_sweep.py::test_run_sweep__bad_cases_raise_value_error",
+    "ocp/test_sweep.py::test_case_seed__rejects_negative",
+    "ocp/test_sweep.py::test_progress__",
+    "test_cli_plan.py::test_plan__bad_flag_gives_one_line_and_exit_2",
+    "test_cli_plan.py::test_plan_solver_choices__are_the_planner_solvers",
+    "test_cli_simulate.py::test_simulate__bad_value_gives_one_line_and_exit_2",
+    "test_obstacles.py::test_loaders__",
+    "test_obstacles.py::test_cli__bad_terrain_is_one_line_and_exit_2",
+    "test_tracking.py::test_tracking_spec__bad_value_raises_naming_it",
+    "test_tracking.py::test_mismatched__bad_fraction_raises_naming_it",
+    "test_mujoco.py::test_missing_mujoco__raises_import_error_saying_how_to_install",
+    "test_mujoco.py::test_mujoco_plant__bad_option_raises_naming_it",
+)
 
 
 def pytest_collection_modifyitems(config, items):  # noqa: ARG001 (pytest's signature)
