@@ -15,7 +15,6 @@ import ocp
 from ocp.integrators import JACOBIAN_BLOCKS, make_step, mapped_linearisation
 from ocp.rk4 import kernel_units
 from ocp.simd import mapped_reference
-from sphererobot import RobotParams, SphereRobot
 
 
 def _pendulum(erf: bool = False) -> ca.Function:
@@ -59,8 +58,7 @@ def test_mapped_linearisation__every_stage_equals_casadi_ad_of_the_step(n):
     assert float(np.abs(np.array(ca.densify(out[2]))).max()) > 0.5  # not all zero
 
 
-def test_mapped_linearisation__on_the_robot_equals_casadi_ad_to_1e_10():
-    robot = SphereRobot(RobotParams.paper(), "quaternion")
+def test_mapped_linearisation__on_the_robot_equals_casadi_ad_to_1e_10(robot):
     rng = np.random.default_rng(3)
     n = 5
     X = np.zeros((robot.nx, n))
@@ -122,13 +120,12 @@ def test_nlp_jacobian__equals_casadi_ad_of_g_with_and_without_the_vector_code(er
 
 @pytest.mark.parametrize("substeps", [1, 2, 3])
 def test_compiled_step__and_its_jacobian_equal_the_sx_chain_rule_at_every_substep_count(
-        substeps):
+        substeps, robot):
     """The compiled step (the model's kernel with this sub-step count given at run time) has
     the signature, the Jacobian's names and sparsity, and the values of the SX step and of
     :func:`~ocp.integrators.rk4_step_jacobian`."""
     from ocp.integrators import compiled_step, rk4_step_jacobian
 
-    robot = SphereRobot(RobotParams.paper(), "quaternion")
     nx, nu = robot.nx, robot.nu
     step = compiled_step(robot, substeps)
     assert step.is_a("External")
