@@ -54,7 +54,8 @@ def test_readme__benchmark_commands_name_existing_scripts():
 
 
 def test_readme__dynamics_benchmark_prints_its_figures():
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/dynamics.py")],
+    # Few evaluations per timing sample: the test checks the counts, not the times.
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks/dynamics.py"), "--repeat", "20"],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     rows = [line.split() for line in proc.stdout.splitlines() if line.startswith(("euler",
