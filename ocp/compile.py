@@ -1,9 +1,9 @@
 """Compile CasADi Functions to C once and keep the shared library for later runs.
 
 Interpreted SX is about ten times slower than compiled C on the stage derivatives that
-dominate each solver iteration (PERFORMANCE.md item 2), while compiling takes seconds. So the
-code generated for a Function and its Jacobian is compiled once with the system's C compiler
-and cached: a second run with the same model starts at once.
+dominate each solver iteration, while compiling takes seconds. So the code generated for a
+Function and its Jacobian is compiled once with the system's C compiler and cached: a second
+run with the same model starts at once.
 
 The cache is shared by every process of the user, so it is built to survive them:
 
@@ -16,11 +16,16 @@ The cache is shared by every process of the user, so it is built to survive them
   (``<name>_<key>.lock``, ``fcntl.flock``) lets one process compile while the others wait and
   load its result. Temporary files left by killed builds (owner gone, or older than an hour)
   are deleted when a build runs.
-- Parts and aliases. Code given as several C units (the vector code of :mod:`ocp.simd`) is
-  compiled unit by unit, side by side, into object files cached under their own keys
-  (``part_<key>.o``), so a unit shared by several libraries compiles once. A caller whose
-  source is slow to generate records the library under a fingerprint of what it is made
-  from (``<name>_<key>.alias``) and finds it again with :func:`load_alias`.
+- Parts and aliases. Code given as several C units (the RK4 kernel of :mod:`ocp.rk4` and an
+  interface) is compiled unit by unit, side by side, into object files cached under their
+  own keys (``part_<key>.o``), so a unit shared by several libraries (the kernel, by every
+  horizon and sub-step count) compiles once; :func:`object_files` and
+  :func:`shared_library` give the same to C linked outside CasADi (the condensed RTI). A
+  caller whose source is slow to generate records the library under a fingerprint of what
+  it is made from (``<name>_<key>.alias``) and finds it again with :func:`load_alias`;
+  :func:`stored_function` keeps a slow symbolic build (an SX Jacobian) serialised.
+- Announcements. Every compile is announced in one line before it starts: what, how much C
+  in how many units, and about how long it takes.
 - Verification. A SHA-256 of each library is written after it (``<name>_<key>.so.sha256``,
   ``sha256sum -c`` format). A library is loaded only if its checksum matches; a missing or
   wrong checksum, or a library that fails to load, is reported in one warning ("damaged") and
