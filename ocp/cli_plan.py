@@ -158,8 +158,10 @@ def run_plan(args) -> int:
     # A failed solve is this command's own error line below: the library's warnings about
     # it would say the same twice.
     mute("ocp.solvers", "ocp.rolling.planning")
-    print(f"built the planner in {build_s:.2g} s; solving (Ctrl-C stops the solve and writes "
-          "its last iterate)", flush=True)
+    chosen = " (the default for this interval length)" if args.substeps is None else ""
+    print(f"built the planner in {build_s:.2g} s: {task.intervals} intervals x "
+          f"{planner.task.substeps} RK4 sub-steps{chosen}; solving (Ctrl-C stops the solve and "
+          "writes its last iterate)", flush=True)
     plan, stop = plan_roll(planner, verify=args.verify)
     out: Path = args.out
     files = save_plan(plan, out, robot=robot, stop_reason=stop,

@@ -19,7 +19,7 @@ BASH = [code for lang, code in BLOCKS if lang == "bash"]
 
 def test_readme__opens_with_the_install_and_test_commands():
     assert BASH[0].strip() == "pip install . && sphererobot demo --out demo"
-    assert BASH[1].strip() == 'pip install ".[test]" && python -m pytest -q'
+    assert BASH[1].strip() == 'pip install ".[test]" && python -m pytest -q -n auto'
     assert README.index(BASH[0]) < README.index("## ")
 
 
