@@ -54,6 +54,8 @@ VARIANTS = {
         model_flags=("-O1",), solver_flags=("-O1",)),
     "condensed-c, 4 per vector, solver -O2 native": CondensedRtiOptions(
         solver_flags=("-O2", "-march=native")),
+    "condensed-c, 4 per vector, solver -O2 native, vect. dynamic": CondensedRtiOptions(
+        solver_flags=("-O2", "-march=native", "-fvect-cost-model=dynamic")),
 }
 DEFAULT = next(iter(VARIANTS))
 
