@@ -51,6 +51,7 @@ import hashlib
 import logging
 import os
 import platform
+import re
 import secrets
 import shlex
 import shutil
@@ -70,6 +71,7 @@ except ImportError:  # pragma: no cover - Windows: atomic renames still keep the
     fcntl = None
 
 __all__ = ["CompileError", "DEFAULT_FLAGS", "cache_dir", "compile_function", "compile_stats",
+           "compiling_required",
            "load_alias", "object_files", "reset_compile_stats", "set_cache_app",
            "shared_library", "stored_function"]
 
@@ -102,7 +104,10 @@ class _Objects(list):
 
 class CompileError(RuntimeError):
     """Compiling failed where it was required (``require=True`` or
-    ``SPHEREROBOT_REQUIRE_COMPILED=1``)."""
+    ``SPHEREROBOT_REQUIRE_COMPILED=1``). A command line reports it in one line (exit 1),
+    as a fault of the set-up rather than a bug (``user_error``)."""
+
+    user_error = True
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -158,6 +163,12 @@ def cache_dir() -> Path:
     if env:
         return Path(env).expanduser()
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / _app
+
+
+def compiling_required() -> bool:
+    """Whether ``SPHEREROBOT_REQUIRE_COMPILED=1`` (or ``OCP_``) asks that nothing fall back
+    to interpreted or slower code."""
+    return _env_flag("REQUIRE_COMPILED")
 
 
 def compile_stats() -> dict[str, int]:
@@ -327,8 +338,9 @@ def _build_or_load(fn: ca.Function, entry: _Entry, cc: _Compiler, flags: tuple[s
     if ext is not None:
         _count("loaded")
         return ext
-    if entry.failed.is_file() and not _env_flag("RETRY_COMPILE"):
-        error = entry.failed.read_text(errors="replace")
+    recorded = _recorded_failure(entry)
+    if recorded is not None and not _env_flag("RETRY_COMPILE"):
+        error = recorded
         return _fall_back(fn, f"compiling {name} failed in an earlier run: {_summary(error)}",
                           require, once=str(entry.failed),
                           hint=f"recorded in {entry.failed}; delete it or set "
@@ -360,19 +372,45 @@ def _build_or_load(fn: ca.Function, entry: _Entry, cc: _Compiler, flags: tuple[s
     finally:
         partial.unlink(missing_ok=True)
     if error is not None:
-        # A compiler killed by a signal (returncode < 0, e.g. out of memory) may work next
-        # time; any other failure is deterministic for this key and is not retried.
-        if run is None or run.returncode >= 0:
+        # A compiler that did not start or was killed (returncode < 0, e.g. out of memory),
+        # or one that failed for want of disk space, memory or file handles, may work next
+        # time: not recorded. Any other failure is deterministic for this key.
+        transient = run is None or run.returncode < 0 or _transient(error)
+        if not transient:
             with contextlib.suppress(OSError):
                 _write_atomic(entry.failed, error[:20000] + "\n")
+        hint = "not recorded: it looks transient, so the next run tries again" if transient \
+            else f"recorded in {entry.failed}; set SPHEREROBOT_RETRY_COMPILE=1 to retry"
         return _fall_back(fn, f"compiling {name} with {cc.path} failed: {_summary(error)}",
-                          require, once=str(entry.failed),
-                          hint=f"recorded in {entry.failed}; set SPHEREROBOT_RETRY_COMPILE=1 "
-                               "to retry")
+                          require, once=str(entry.failed), hint=hint)
     entry.failed.unlink(missing_ok=True)
     log.info("compiled %s in %.1f s", name, time.perf_counter() - start)
     _count("compiled")
     return ext
+
+
+#: Compiler errors that say the machine, not the code, failed: never recorded as permanent.
+_TRANSIENT = re.compile(r"No space left on device|Disk quota exceeded|Read-only file system|"
+                        r"Input/output error|Cannot allocate memory|virtual memory exhausted|"
+                        r"out of memory|Too many open files|Killed|Resource temporarily "
+                        r"unavailable|Errno 28|ENOSPC", re.IGNORECASE)
+
+
+def _transient(error: str) -> bool:
+    return bool(_TRANSIENT.search(error))
+
+
+def _recorded_failure(entry: _Entry) -> str | None:
+    """The error text of an earlier deterministic failure of this key, if one is recorded (a
+    record of a transient one, from an older version, is removed and tried again)."""
+    try:
+        error = entry.failed.read_text(errors="replace")
+    except OSError:
+        return None
+    if _transient(error):
+        entry.failed.unlink(missing_ok=True)
+        return None
+    return error
 
 
 def _compile_and_link(cc: _Compiler, flags: tuple[str, ...], sources: list[Path],
@@ -568,7 +606,7 @@ def _fall_back(fn: ca.Function, reason: str, require: bool, *, once: str,
         raise CompileError(f"{reason}; compiling was required{hint}")
     _count("fallback")
     message = f"{reason}; {fn.name()} runs interpreted (slower){hint}"
-    if _first_time(once):
+    if _first_time(f"{once}\0{fn.name()}"):  # every function it affects is named
         log.warning("%s", message)
     else:
         log.debug("%s", message)
@@ -640,21 +678,89 @@ def _writable(folder: Path) -> Path:
     return private
 
 
+#: Seconds between the lock holder's touches of its lock file while it compiles, and the age
+#: after which a waiter takes a lock whose holder stopped touching it (a stopped process, or
+#: one on another host sharing the cache).
+HEARTBEAT_S = 2.0
+HEARTBEAT_STALE_S = 60.0
+
+
 @contextlib.contextmanager
 def _locked(entry: _Entry, name: str) -> Iterator[None]:
+    """The key's lock, held while this process compiles (its pid and host written in the lock
+    file, its mtime touched every :data:`HEARTBEAT_S`). A waiter whose holder is stopped
+    (Ctrl-Z) or silent for :data:`HEARTBEAT_STALE_S` builds beside it, with one line: the
+    build's temporary names and atomic renames keep the cache sound either way."""
     if fcntl is None:  # pragma: no cover
         yield
         return
-    with open(entry.lock, "a") as handle:
+    with open(entry.lock, "a+") as handle:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             log.info("waiting for another process compiling %s into %s", name, entry.folder)
-            fcntl.flock(handle, fcntl.LOCK_EX)
+            if not _wait_for(handle, entry, name):
+                yield
+                return
+        with contextlib.suppress(OSError):
+            handle.seek(0)
+            handle.truncate()
+            handle.write(f"{_HOST} {os.getpid()}\n")
+            handle.flush()
+        done = threading.Event()
+        beat = threading.Thread(target=_heartbeat, args=(entry.lock, done), daemon=True)
+        beat.start()
         try:
             yield
         finally:
+            done.set()
+            beat.join()
             fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _heartbeat(path: Path, done: threading.Event) -> None:
+    while not done.wait(HEARTBEAT_S):
+        with contextlib.suppress(OSError):
+            os.utime(path)
+
+
+def _wait_for(handle, entry: _Entry, name: str) -> bool:
+    """Wait for the lock: True once held, False where its holder is stopped or silent."""
+    while True:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except BlockingIOError:
+            pass
+        why = _holder_stuck(entry.lock)
+        if why is not None:
+            log.warning("the process compiling %s into %s %s; compiling it here too", name,
+                        entry.folder, why)
+            return False
+        time.sleep(0.2)
+
+
+def _holder_stuck(lock: Path) -> str | None:
+    """Why the lock's holder will not finish (stopped, or silent), or None."""
+    try:
+        host, pid = lock.read_text().split()[:2]
+        age = time.time() - lock.stat().st_mtime
+    except (OSError, ValueError):
+        return None  # not written yet: the holder has only just taken it
+    if host == _HOST:  # a pid that has ended is a former holder's: the new one is writing
+        return f"(pid {pid}) is stopped" if pid.isdigit() and _stopped(int(pid)) else None
+    if age > HEARTBEAT_STALE_S:
+        return f"(pid {pid} on {host}) has given no sign of life for {age:.0f} s"
+    return None
+
+
+def _stopped(pid: int) -> bool:
+    """Whether process ``pid`` of this host is stopped (by SIGSTOP or Ctrl-Z) or a zombie."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[-1].split()[0] in ("T", "t", "Z")
 
 
 @contextlib.contextmanager

@@ -504,6 +504,9 @@ def run(argv: Sequence[str] | None = None, extra: Sequence[Callable] = (), *,
         return 1
     except Exception as exc:  # noqa: BLE001 (the one place that turns a bug into exit 1)
         text = " ".join(str(exc).split())
+        if getattr(exc, "user_error", False):  # a fault of the set-up, not a bug: one line
+            print(f"error: {text}", file=sys.stderr)
+            return 1
         print(f"internal error: {type(exc).__name__}: {text} (run with -v for the traceback)"
               if not verbose else f"internal error: {type(exc).__name__}: {text}",
               file=sys.stderr)

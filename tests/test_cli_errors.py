@@ -178,3 +178,20 @@ def test_progress__off_a_terminal_writes_plain_lines_not_redraws():
     slow = Progress(10, "MPC", stream=quiet, every=3600.0)
     slow.update(5)
     assert quiet.getvalue() == ""  # throttled to one line every `every` seconds
+
+
+@pytest.mark.parametrize("command", [["plan", "--to", "1,0"], ["mpc", "--duration", "0.5"]])
+def test_required_compiling_without_a_compiler__is_one_line_exit_1_with_no_fallback(
+        tmp_path, monkeypatch, capsys, command):
+    """SPHEREROBOT_REQUIRE_COMPILED=1 asks that nothing fall back: with no compiler the
+    command says so in one line (exit 1), the MPC without trying the slower controller."""
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    monkeypatch.setenv("PATH", str(empty))
+    monkeypatch.setenv("CC", "no-such-cc")
+    monkeypatch.setenv("SPHEREROBOT_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("SPHEREROBOT_REQUIRE_COMPILED", "1")
+    assert cli([*command, "--out", str(tmp_path / "o")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "no C compiler" in err[0], err
+    assert "internal error" not in err[0] and "HPIPM" not in err[0]

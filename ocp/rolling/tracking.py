@@ -31,6 +31,7 @@ from sphererobot.plant import Plant
 from sphererobot.simulation import check_start
 
 from ..closed_loop import Progress, run_loop
+from ..compile import compiling_required
 from ..mpc import MpcController, MpcOptions
 from ..problem import Problem
 from ..transcription import MultipleShooting, transcribe
@@ -292,7 +293,7 @@ def build_tracker(robot: SphereRobot, spec: TrackingSpec | None = None) -> Track
         try:
             controller = CondensedRtiController(tr)
         except (RuntimeError, OSError) as exc:
-            if spec.qp == "condensed-c":
+            if spec.qp == "condensed-c" or compiling_required():
                 raise
             log.warning("the C controller could not be built (%s); using HPIPM",
                         str(exc).splitlines()[0] if str(exc) else type(exc).__name__)

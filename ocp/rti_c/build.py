@@ -138,13 +138,14 @@ def build_library(src: CSources, *, model_flags: tuple[str, ...] = MODEL_FLAGS,
 
     Raises
     ------
-    RuntimeError
-        If there is no C compiler or compiling fails (with the compiler's message).
+    ocp.compile.CompileError
+        If there is no C compiler or compiling fails (with the compiler's message); a
+        RuntimeError.
     """
     units = [(src.model, model_flags), (src.solver, solver_flags)]
     units += [(text, model_flags) for text in src.simd]
     try:
         return shared_library("rti_c", object_files(units, "rti_c"))
-    except CompileError as exc:
-        raise RuntimeError(f"the condensed real-time iteration could not be built: {exc}") \
+    except CompileError as exc:  # a RuntimeError too
+        raise CompileError(f"the condensed real-time iteration could not be built: {exc}") \
             from exc

@@ -402,3 +402,72 @@ def test_stored_function__is_built_once_then_loaded_and_rebuilt_when_damaged(tmp
     rebuilt = cc.stored_function("d_e", key, build)
     assert len(builds) == 3
     np.testing.assert_array_equal(np.array(rebuilt(point)), np.array(first(point)))
+
+
+def test_lock_held_by_a_stopped_compile__is_taken_over_with_one_line(
+        tmp_path, monkeypatch, caplog):
+    """Ctrl-Z during a cold compile: the stopped process keeps its lock, and the next run
+    compiles beside it instead of waiting for ever."""
+    started = tmp_path / "started"
+    # The first compile (the other process's) hangs; the ones after it run at once.
+    slow = script(tmp_path / "slowcc", 'case "$1" in --version) exec gcc "$@";; esac\n'
+                  f'if [ ! -e "{started}" ]; then touch "{started}"; sleep 30; fi\n'
+                  'exec gcc "$@"\n')
+    monkeypatch.setenv("CC", str(slow))
+    proc = run_worker({"CC": str(slow)}, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not started.exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        assert started.exists(), proc.communicate()[1]
+        os.killpg(proc.pid, signal.SIGSTOP)
+        (lock,) = (tmp_path / "cache").glob("f_*.lock")
+        assert lock.read_text().split() == [cc._HOST, str(proc.pid)]  # the holder says who
+        with caplog.at_level(logging.INFO, logger="ocp.compile"):
+            fn = cc.compile_function(model())
+        assert fn.class_name() == "External"
+        np.testing.assert_allclose(evaluate(fn), expected(), rtol=1e-12)
+        (line,) = [m for m in warnings_of(caplog) if "stopped" in m]
+        assert f"pid {proc.pid}" in line and "compiling it here too" in line
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate(timeout=30)
+
+
+def test_transient_compile_failure__is_not_recorded_and_the_next_run_compiles(
+        tmp_path, monkeypatch, caplog):
+    """A full disk while compiling: the function runs interpreted this time, the failure is
+    not made permanent, and once there is room again the next run compiles."""
+    full = script(tmp_path / "fullcc", 'case "$1" in --version) exec gcc "$@";; esac\n'
+                  'echo "fatal error: error writing to /tmp/ccX.s: No space left on device" >&2\n'
+                  'exit 1\n')
+    monkeypatch.setenv("CC", str(full))
+    with caplog.at_level(logging.WARNING, logger="ocp.compile"):
+        first = cc.compile_function(model(3.0))
+    assert first.class_name() == "SXFunction"
+    (warning,) = warnings_of(caplog)
+    assert "No space left on device" in warning and "next run tries again" in warning
+    assert list((tmp_path / "cache").glob("*.failed")) == []
+    # A record of a transient failure left by an older version is not trusted either.
+    (tmp_path / "cache" / "f_0000.failed").write_text("No space left on device\n")
+    monkeypatch.delenv("CC")
+    cc.reset_compile_stats()
+    again = cc.compile_function(model(3.0))
+    assert again.class_name() == "External" and cc.compile_stats()["compiled"] == 1
+    np.testing.assert_allclose(evaluate(again), expected(3.0), rtol=1e-12)
+
+
+def test_fallback__names_every_function_it_affects(tmp_path, monkeypatch, caplog):
+    empty = tmp_path / "bin"
+    empty.mkdir()
+    monkeypatch.setenv("PATH", str(empty))
+    monkeypatch.setenv("CC", "no-such-cc")
+    x = ca.SX.sym("x")
+    fns = [ca.Function(name, [x], [ca.sin(x) * k]) for k, name in enumerate("abc", 1)]
+    with caplog.at_level(logging.WARNING, logger="ocp.compile"):
+        for fn in fns + fns:
+            cc.compile_function(fn)
+    warnings = warnings_of(caplog)
+    assert len(warnings) == 3  # one line per function, not per call, not one for all
+    for fn, line in zip(fns, warnings, strict=True):
+        assert f"{fn.name()} runs interpreted" in line and "no C compiler" in line
