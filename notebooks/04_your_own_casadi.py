@@ -69,10 +69,11 @@ assert abs(sol.value(X[ix, N]) - 0.5) < 1e-6
 # - `ocp.integrators.compiled_step(robot, substeps)`: the RK4 step `F(x0, u, p, theta) -> (xf,
 #   xs)` (`p` the step length, `theta` the parameters) compiled to C together with its
 #   Jacobian, propagated by the chain rule through the RK4 stages (half the work of
-#   differentiating the whole step). It is a `casadi.external`, kept in the compile cache
-#   (`~/.cache/sphererobot`), so only the first call on a machine compiles (about 15 s). The
-#   same from the parts: `ocp.compile.compile_function(step,
-#   jacobian=ocp.integrators.rk4_step_jacobian(...))`.
+#   differentiating the whole step). It is a `casadi.external` built on the model's compiled
+#   RK4 kernel (`ocp.rk4`: the sub-step count and the step length are run-time arguments),
+#   kept in the compile cache (`~/.cache/sphererobot`), so only the first call on a machine
+#   compiles (about 3 s; another sub-step count links in a fraction of a second). The same
+#   as one SX expression, to compile yourself: `ocp.integrators.rk4_step_jacobian(...)`.
 # - a Gauss-Newton Hessian: the compiled step has first derivatives only, and the cost here is a
 #   sum of squares, so the Hessian of the cost alone (IPOPT's `hess_lag`, without the
 #   constraints' curvature) is cheap and good. (`hessian_approximation="limited-memory"` is the
