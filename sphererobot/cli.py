@@ -440,6 +440,16 @@ def run_simulate(args) -> int:
 
 
 # -- entry --------------------------------------------------------------------------------------
+def _version() -> str:
+    """The installed distribution's version (``unknown`` when run from a bare checkout)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("sphererobot")
+    except PackageNotFoundError:
+        return "unknown"
+
+
 def build_parser(extra: Sequence[Callable] = ()) -> OneLineParser:
     """The ``sphererobot`` parser with ``simulate`` and the commands ``extra`` registers."""
     parser = OneLineParser(
@@ -451,6 +461,7 @@ def build_parser(extra: Sequence[Callable] = ()) -> OneLineParser:
     parser.add_argument("--verbose", "-v", action="count", default=0,
                         help="log progress (-v: INFO of every logger and tracebacks of internal "
                              "errors; -vv: DEBUG)")
+    parser.add_argument("--version", action="version", version=f"sphererobot {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     add_simulate(sub)
     add_animate(sub)

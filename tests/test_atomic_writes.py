@@ -126,3 +126,23 @@ def test_ocp_result_save__on_a_full_tmpfs_raises_and_leaves_no_partial_file(tiny
     with pytest.raises(OSError):
         result.save(tiny_tmpfs / "plan.json")  # about 200 kB of JSON on 64 kB
     assert list(tiny_tmpfs.iterdir()) == []
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o077, 0o002])
+def test_atomic_writes__give_the_files_the_mode_the_umask_says(tmp_path, mask):
+    """Results are for colleagues too: a file written atomically gets the mode any new file
+    gets under the umask (not the temporary file's private 0600)."""
+    import ocp.io
+
+    from sphererobot.io import write_json
+
+    old = os.umask(mask)
+    try:
+        files = [write_json(tmp_path / "a.json", {"x": 1}),
+                 ocp.io.write_text(tmp_path / "b.txt", "text")]
+        plain = tmp_path / "plain"
+        plain.write_text("x")
+    finally:
+        os.umask(old)
+    for f in files:
+        assert f.stat().st_mode & 0o777 == 0o666 & ~mask == plain.stat().st_mode & 0o777, f

@@ -195,3 +195,12 @@ def test_required_compiling_without_a_compiler__is_one_line_exit_1_with_no_fallb
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and "no C compiler" in err[0], err
     assert "internal error" not in err[0] and "HPIPM" not in err[0]
+
+
+def test_version__prints_the_installed_version_and_exits_0(capsys):
+    from importlib.metadata import version
+
+    with pytest.raises(SystemExit) as stop:
+        cli(["--version"])
+    assert stop.value.code == 0
+    assert capsys.readouterr().out.strip() == f"sphererobot {version('sphererobot')}"
