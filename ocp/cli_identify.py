@@ -73,11 +73,14 @@ def run_identify(args) -> int:
     if (args.log is None) == (args.excite is None):
         raise CliError("give a LOG file or --excite SECONDS (one of them)")
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     with inputs():
         params = RobotParams.preset(args.preset)
         robot = SphereRobot(params, "quaternion")
         fit = tuple(s.strip() for s in args.fit.split(",") if s.strip())
+        from .rolling.identification import parameter_directions
+
+        # The names are checked before any work (the excitation run uses them first).
+        parameter_directions(robot, fit, np.asarray(robot.parameter_vector(), float).ravel())
         sensors = SensorSpec.parse(args.sensors)
         written = []
         if args.excite is not None:
@@ -85,15 +88,14 @@ def run_identify(args) -> int:
             run, _truth = record_excitation(robot, ExcitationPlan(duration=args.excite),
                                             plant_params=plant, sensors=sensors,
                                             seed=args.seed)
+            out.mkdir(parents=True, exist_ok=True)
             written.append(run.save_csv(out / "excitation.csv"))
         else:
             run = read_log(args.log, state_names=robot.state_names)
             rate = 1.0 / float(np.median(np.diff(run.t)))
             sensors = SensorSpec.parse(args.sensors, rate_hz=rate) if sensors.position_rate_hz \
                 is None or sensors.position_rate_hz <= rate else sensors
-        from .rolling.identification import parameter_directions
-
-        parameter_directions(robot, fit, np.asarray(robot.parameter_vector(), float).ravel())
+    out.mkdir(parents=True, exist_ok=True)
     print(f"fitting {', '.join(fit)} to {run.t.size} samples ({run.t[-1] - run.t[0]:.3g} s)",
           flush=True)
     result = identify(robot, run, fit=fit, sensors=sensors, stride=args.stride)

@@ -20,6 +20,7 @@ from sphererobot.cli import (
     floats,
     inputs,
     mute,
+    nonnegative_int,
     number,
     out_path,
     positive,
@@ -92,7 +93,8 @@ def add_mpc(sub) -> None:
     p.add_argument("--push", type=_push_arg, metavar="T,FX,FY",
                    help="a 0.1 s horizontal push on the centre at time T [s, N, N], the force "
                         f"at most {L['push_N']:g} N")
-    p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument("--seed", type=nonnegative_int("--seed", 2**32 - 1), default=0,
+                   help="noise seed (an integer from 0 to 2^32 - 1)")
     p.add_argument("--estimator", type=choice("estimator", ("truth", "ekf", "mhe")),
                    default="truth", metavar="{truth,ekf,mhe}",
                    help="what the controller sees: truth (the plant's state, with --noise), or "

@@ -156,6 +156,23 @@ def positive_int(name: str, at_most: int | None = None) -> Callable[[str], int]:
     return parse
 
 
+def nonnegative_int(name: str, at_most: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer >= 0 (and <= ``at_most``)."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not an integer") from None
+        if v < 0 or (at_most is not None and v > at_most):
+            raise argparse.ArgumentTypeError(
+                f"{name} {text!r} must be an integer from 0 to {at_most}" if at_most is not None
+                else f"{name} {text!r} must be >= 0")
+        return v
+
+    return parse
+
+
 def choice(name: str, allowed: Sequence[str]) -> Callable[[str], str]:
     """An argparse type: one of ``allowed``, with the allowed values in the error."""
 

@@ -122,6 +122,13 @@ class SensorSpec:
             else:
                 raise ValueError(f"sensor {item!r} is not known; allowed: imu, encoders, "
                                  "position:HZ")
+        if pos is not None and "rate_hz" not in kwargs:  # the simulated sensors' schedule
+            rate = cls.rate_hz
+            every = rate / pos if math.isfinite(pos) and pos > 0 else math.inf
+            if not (1 <= round(every) <= 10**6 and abs(every - round(every)) <= 1e-9 * every):
+                raise ValueError(f"position rate {arg!r} in --sensors must divide the sensors' "
+                                 f"{rate:g} Hz (a fix every whole number of samples: "
+                                 f"{rate:g}/k Hz for k = 1, 2, ...)")
         return cls(imu=imu, encoders=encoders, position_rate_hz=pos, **kwargs)
 
     @property

@@ -204,3 +204,18 @@ def test_version__prints_the_installed_version_and_exits_0(capsys):
         cli(["--version"])
     assert stop.value.code == 0
     assert capsys.readouterr().out.strip() == f"sphererobot {version('sphererobot')}"
+
+
+@pytest.mark.parametrize(("argv", "match"), [
+    (["mpc", "--seed", "-1"], "--seed '-1' must be an integer from 0 to"),
+    (["mpc", "--estimator", "ekf", "--sensors", "imu,position:7"], "must divide the sensors'"),
+    (["mpc", "--estimator", "ekf", "--sensors", "imu,position:1e-300"], "must divide"),
+    (["identify", "--excite", "2", "--fit", "shell_inertia,inertia_xx"], "both include"),
+    (["identify", "--excite", "2", "--fit", "foo"], "cannot fit 'foo'; allowed:"),
+])
+def test_bad_input_known_before_the_work__is_one_line_exit_2_and_writes_nothing(
+        tmp_path, capsys, no_work, argv, match):
+    out = tmp_path / "o"
+    assert cli([*argv, "--out", str(out)]) == 2
+    assert match in _one_error_line(capsys)
+    assert not out.exists()

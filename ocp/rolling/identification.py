@@ -274,9 +274,14 @@ def parameter_directions(robot: SphereRobot, fit, p_nominal: np.ndarray) -> np.n
     """The columns of ``p = p_nominal + D theta`` for the named parameters (relative: a
     column is the parameter's nominal value, or 1 where that is 0)."""
     names = list(robot.param_names)
-    cols = []
+    cols, claimed = [], {}
     for name in fit:
         members = ALIASES.get(name, (name,))
+        for m in members:
+            if m in claimed and claimed[m] != name:
+                raise ValueError(f"fit names {claimed[m]!r} and {name!r} both include {m!r}; "
+                                 "name each parameter once")
+            claimed[m] = name
         unknown = [m for m in members if m not in names]
         if unknown:
             raise ValueError(f"cannot fit {name!r}; allowed: "
