@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_path", "json_default", "staged_dir", "write_json", "write_text"]
+__all__ = ["atomic_path", "json_default", "read_input_text", "staged_dir", "write_json",
+           "write_text"]
 
 
 @contextmanager
@@ -48,6 +49,33 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     except BaseException:
         tmp_path.unlink(missing_ok=True)
         raise
+
+
+def read_input_text(path: str | Path, what: str, expected: str) -> str:
+    """The text of a file a user hands in, read the way spreadsheets and editors write it.
+
+    UTF-8 with or without a byte-order mark (Excel's "CSV UTF-8" starts with one), or UTF-16
+    with one; CRLF and CR line ends become LF. A binary file (a NUL byte) or one that is not
+    text in those encodings raises ValueError naming the file, ``what`` it was read as and
+    the ``expected`` format, as does a file that cannot be read.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"cannot read the {what} {str(path)!r}: {exc.strerror}") from None
+    text = None
+    try:
+        if data.startswith((b"\xff\xfe", b"\xfe\xff")):
+            text = data.decode("utf-16")
+        elif b"\0" not in data:
+            text = data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        text = None
+    if text is None or "\0" in text:
+        raise ValueError(f"the {what} {path.name!r} is not a text file in UTF-8 or UTF-16 "
+                         f"({expected} expected)")
+    return text.replace("\r\n", "\n").replace("\r", "\n")
 
 
 def _umask() -> int:

@@ -37,6 +37,7 @@ import casadi as ca
 import numpy as np
 
 from sphererobot import RobotParams, SphereRobot
+from sphererobot.io import read_input_text
 from sphererobot.plant import Plant
 from sphererobot.sensors import Sensors, SensorSpec, specific_force
 
@@ -117,11 +118,8 @@ class RunLog:
 def read_log(path: str | Path, state_names=None) -> RunLog:
     """Read a CSV log (see the module's table); a bad log raises ValueError in one line."""
     path = Path(path)
-    try:
-        with path.open(newline="") as fh:
-            rows = list(csv.reader(fh))
-    except OSError as exc:
-        raise ValueError(f"cannot read log {str(path)!r}: {exc.strerror}") from None
+    text = read_input_text(path, "log", "CSV with a header naming t, tau1..tau4 and the readings")
+    rows = list(csv.reader(text.splitlines()))
     if len(rows) < 2:
         raise ValueError(f"log {path.name!r} has no data rows")
     header = [h.strip() for h in rows[0]]

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sphererobot.io import read_input_text
+
 __all__ = ["PathReference", "benchmark_path", "circle", "figure_eight", "from_csv", "line",
            "named_path", "polyline"]
 
@@ -184,25 +186,22 @@ def from_csv(path: str | Path, *, speed: float = 0.4, ramp: float = 1.0) -> Path
         raise ValueError(f"waypoint file {str(path)!r} does not exist")
     rows = []
     seen = 0
-    try:
-        with path.open(newline="") as fh:
-            for k, row in enumerate(csv.reader(fh)):
-                cells = [c.strip() for c in row]
-                while cells and not cells[-1]:
-                    cells.pop()
-                if not cells or cells[0].startswith("#"):
-                    continue
-                seen += 1
-                numeric = [_is_number(c) for c in cells]
-                if seen == 1 and len(cells) == 2 and not any(numeric):
-                    continue  # a header of two names
-                if len(cells) != 2 or not all(numeric):
-                    raise ValueError(f"{path.name} line {k + 1}: {','.join(row)!r} is not 'x,y' "
-                                     "(two numbers in metres; a header, if any, is two names "
-                                     "on the first line)")
-                rows.append([float(cells[0]), float(cells[1])])
-    except UnicodeDecodeError:
-        raise ValueError(f"{path.name} is not a text file of x,y rows") from None
+    text = read_input_text(path, "waypoint file", "CSV of 'x,y' rows")
+    for k, row in enumerate(csv.reader(text.splitlines())):
+        cells = [c.strip() for c in row]
+        while cells and not cells[-1]:
+            cells.pop()
+        if not cells or cells[0].startswith("#"):
+            continue
+        seen += 1
+        numeric = [_is_number(c) for c in cells]
+        if seen == 1 and len(cells) == 2 and not any(numeric):
+            continue  # a header of two names
+        if len(cells) != 2 or not all(numeric):
+            raise ValueError(f"{path.name} line {k + 1}: {','.join(row)!r} is not 'x,y' "
+                             "(two numbers in metres; a header, if any, is two names "
+                             "on the first line)")
+        rows.append([float(cells[0]), float(cells[1])])
     if len(rows) < 2:
         raise ValueError(f"{path.name} holds {len(rows)} waypoints; at least 2 are needed")
     return polyline(rows, speed=speed, ramp=ramp, name=path.stem)

@@ -18,6 +18,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from sphererobot.io import read_input_text
+
 __all__ = ["Obstacle", "check_clear", "clearance", "load_obstacles", "obstacle_rows"]
 
 #: Most obstacles a file or a task may hold (each adds a constraint per node and sub-step).
@@ -95,7 +97,9 @@ def load_obstacles(path: str | Path) -> tuple[Obstacle, ...]:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"obstacle file {str(path)!r} does not exist")
-    text = path.read_text()
+    if path.suffix.lower() not in (".json", ".csv"):
+        raise ValueError(f"obstacle file {path.name!r}: the suffix must be .json or .csv")
+    text = read_input_text(path, "obstacle file", "JSON, or CSV with the columns x, y, radius")
     if path.suffix.lower() == ".json":
         try:
             data = json.loads(text)
@@ -108,12 +112,15 @@ def load_obstacles(path: str | Path) -> tuple[Obstacle, ...]:
             raise ValueError(f"obstacle file {path.name!r} must hold a list of obstacles "
                              "(or {\"obstacles\": [...]})")
         return as_obstacles(data)
-    if path.suffix.lower() == ".csv":
-        rows = list(csv.DictReader(text.splitlines()))
-        if rows and not {"x", "y", "radius"} <= {k.strip() for k in rows[0] if k}:
-            raise ValueError(f"obstacle file {path.name!r} needs the columns x, y, radius")
-        return as_obstacles({k.strip(): v for k, v in row.items() if k} for row in rows)
-    raise ValueError(f"obstacle file {path.name!r}: the suffix must be .json or .csv")
+    reader = csv.DictReader(text.splitlines())
+    rows = list(reader)
+    if not {"x", "y", "radius"} <= {k.strip() for k in reader.fieldnames or () if k}:
+        raise ValueError(f"obstacle file {path.name!r} needs a header with the columns x, y, "
+                         "radius")
+    if not rows:
+        raise ValueError(f"obstacle file {path.name!r} holds no obstacles (one row each under "
+                         "its header x, y, radius)")
+    return as_obstacles({k.strip(): v for k, v in row.items() if k} for row in rows)
 
 
 def clearance(obstacles: Sequence[Obstacle], points, radius: float,
