@@ -141,33 +141,26 @@ def positive(name: str, at_most: float | None = None) -> Callable[[str], float]:
 
 def positive_int(name: str, at_most: int | None = None) -> Callable[[str], int]:
     """An argparse type: an integer >= 1 (and <= ``at_most``, the limit)."""
-
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} is not an integer") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} must be >= 1")
-        if at_most is not None and v > at_most:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} must be <= {at_most} (the limit)")
-        return v
-
-    return parse
+    return integer(name, at_least=1, at_most=at_most)
 
 
 def nonnegative_int(name: str, at_most: int | None = None) -> Callable[[str], int]:
-    """An argparse type: an integer >= 0 (and <= ``at_most``)."""
+    """An argparse type: an integer >= 0 (and <= ``at_most``, the limit)."""
+    return integer(name, at_least=0, at_most=at_most)
+
+
+def integer(name: str, *, at_least: int, at_most: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer >= ``at_least`` (and <= ``at_most``, the limit)."""
 
     def parse(text: str) -> int:
         try:
             v = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} {text!r} is not an integer") from None
-        if v < 0 or (at_most is not None and v > at_most):
-            raise argparse.ArgumentTypeError(
-                f"{name} {text!r} must be an integer from 0 to {at_most}" if at_most is not None
-                else f"{name} {text!r} must be >= 0")
+        if v < at_least:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} must be >= {at_least}")
+        if at_most is not None and v > at_most:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} must be <= {at_most} (the limit)")
         return v
 
     return parse
