@@ -152,6 +152,19 @@ def _exit_code(guard, stop: str | None) -> int:
     return 1 if stop else 0
 
 
+def _check_slope(params, floor) -> None:
+    """A slope the design cannot hold still is refused before any work: the robot would roll
+    away whatever the tracker does."""
+    from .rolling.planning import holding_slope
+    from .rolling.tracking import soft_rails
+
+    bound = holding_slope(params, soft_rails(params))
+    if floor is not None and floor.slope_deg >= bound:
+        raise CliError(f"--slope {floor.slope_deg:g} deg is steeper than this design can hold "
+                       f"still ({bound:.2f} deg: asin(delta / R), delta the largest shift of the "
+                       "centre of mass with the masses in the tracker's rail range)")
+
+
 def run_mpc(args) -> int:
     from sphererobot import RobotParams
 
@@ -165,6 +178,7 @@ def run_mpc(args) -> int:
         reference = _reference(args)
         floor, obstacles, margin = terrain_from_args(args)
         check_clear(obstacles, (0.0, 0.0), params.radius, margin, "start")
+        _check_slope(params, floor)
         sensors = None
         if args.estimator != "truth":
             from sphererobot.sensors import SensorSpec

@@ -209,6 +209,8 @@ def test_version__prints_the_installed_version_and_exits_0(capsys):
 @pytest.mark.parametrize(("argv", "match"), [
     (["mpc", "--seed", "-1"], "--seed '-1' must be >= 0"),
     (["mpc", "--seed", str(2**32)], "must be <= 4294967295"),
+    (["mpc", "--slope", "9"], "steeper than this design can hold still (8.13 deg"),
+    (["mpc", "--slope", "8.2,90", "--preset", "paper"], "hold still (8.13 deg"),
     (["mpc", "--estimator", "ekf", "--sensors", "imu,position:7"], "must divide the sensors'"),
     (["mpc", "--estimator", "ekf", "--sensors", "imu,position:1e-300"], "must divide"),
     (["identify", "--excite", "2", "--fit", "shell_inertia,inertia_xx"], "both include"),

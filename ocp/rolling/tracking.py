@@ -172,7 +172,7 @@ class Tracker:
         """The soft rail range for a design: the spec's, or 1 % inside its rails."""
         if self.spec.rail_range is not None:
             return self.spec.rail_range
-        return _soft_rails(params)
+        return soft_rails(params)
 
     def bounds(self, params: RobotParams) -> dict | None:
         """The QP's bounds for a design's torque limit (``None``: the built ones)."""
@@ -197,7 +197,8 @@ class Tracker:
                                 bounds=self.bounds(params))
 
 
-def _soft_rails(params: RobotParams) -> tuple[float, float]:
+def soft_rails(params: RobotParams) -> tuple[float, float]:
+    """The tracker's soft rail range [m]: 1 % of the span inside each stop."""
     span = params.rail_max - params.rail_min
     return params.rail_min + 0.01 * span, params.rail_max - 0.01 * span
 
@@ -306,7 +307,7 @@ def build_tracker(robot: SphereRobot, spec: TrackingSpec | None = None) -> Track
         controller = MpcController(tr, MpcOptions(scheme=spec.scheme, qp_tol=1e-6,
                                                   qp_mode="speed_abs"))
     return Tracker(robot=robot, spec=spec, controller=controller,
-                   rail_range=spec.rail_range or _soft_rails(p))
+                   rail_range=spec.rail_range or soft_rails(p))
 
 
 @dataclass(frozen=True, kw_only=True)
