@@ -282,7 +282,7 @@ def run_design(args) -> int:
              "targets": args.target or [(1.0, 0.0)], "horizons": args.horizons,
              "slopes": args.slopes, "seed": args.seed}
     with inputs():
-        design_cases(**space)
+        design_cases(**space, preset=args.preset)
     mute("ocp.solvers", "ocp.rolling.planning")  # failed plans are rows of the table
     with _same_sweep():
         result = design_sweep(

@@ -215,6 +215,14 @@ def test_version__prints_the_installed_version_and_exits_0(capsys):
     (["mpc", "--estimator", "ekf", "--sensors", "imu,position:1e-300"], "must divide"),
     (["identify", "--excite", "2", "--fit", "shell_inertia,inertia_xx"], "both include"),
     (["identify", "--excite", "2", "--fit", "foo"], "cannot fit 'foo'; allowed:"),
+    (["sweep", "design", "--param", "moving_mass=-1,0.25", "--serial"],
+     "design 0 (moving_mass=-1) is not a valid robot: moving_mass=-1.0 must be > 0"),
+    (["sweep", "design", "--param", "radius=0.5,1.0", "--serial"],
+     "design 0 (radius=0.5) is not a valid robot"),
+    (["sweep", "design", "--param", "moving_mass=0.25", "--slopes", "90", "--serial"],
+     "slope 90.0 must be a finite angle in (-90, 90)"),
+    (["sweep", "design", "--param", "moving_mass=0.25", "--horizons", "0", "--serial"],
+     "horizon 0.0 must be a finite duration > 0"),
 ])
 def test_bad_input_known_before_the_work__is_one_line_exit_2_and_writes_nothing(
         tmp_path, capsys, no_work, argv, match):

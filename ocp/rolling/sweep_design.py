@@ -23,7 +23,7 @@ __all__ = ["DesignCase", "design_cases", "design_sweep", "plan_outcome"]
 
 def design_cases(*, grid: dict | None = None, ranges: dict | None = None,
                  samples: int | None = None, targets=((1.0, 0.0),), horizons=(4.0,),
-                 slopes=(0.0,), seed: int = 0) -> list[dict]:
+                 slopes=(0.0,), seed: int = 0, preset: str | None = None) -> list[dict]:
     """Designs crossed with tasks, one case each.
 
     Parameters
@@ -38,7 +38,10 @@ def design_cases(*, grid: dict | None = None, ranges: dict | None = None,
     horizons : sequence of float
         Plan durations [s].
     slopes : sequence of float
-        Floor slopes [deg] (0: flat).
+        Floor slopes [deg] (0: flat), each in (-90, 90).
+    preset : str, optional
+        The design the parameters change: then every design is checked to be a valid
+        ``RobotParams`` before any case runs (a ValueError names the first that is not).
 
     Returns
     -------
@@ -67,6 +70,20 @@ def design_cases(*, grid: dict | None = None, ranges: dict | None = None,
         if bad:
             raise ValueError(f"unknown parameter(s) {', '.join(bad)}; allowed: "
                              f"{', '.join(PARAM_FIELDS)}")
+    for h in horizons:
+        if not (math.isfinite(h) and h > 0):
+            raise ValueError(f"horizon {h!r} must be a finite duration > 0 [s]")
+    for a in slopes:
+        if not (math.isfinite(a) and abs(a) < 90):
+            raise ValueError(f"slope {a!r} must be a finite angle in (-90, 90) [deg]")
+    if preset is not None:
+        base = RobotParams.preset(preset)
+        for j, d in enumerate(designs):
+            try:
+                params_with(base, d)
+            except ValueError as exc:
+                raise ValueError(f"design {j} ({', '.join(f'{k}={v:g}' for k, v in d.items())})"
+                                 f" is not a valid robot: {exc}") from None
     tasks = list(itertools.product([tuple(map(float, t)) for t in targets],
                                    map(float, horizons), map(float, slopes)))
     if not tasks:
@@ -205,7 +222,7 @@ def design_sweep(*, preset: str = "paper", grid: dict | None = None,
         raise ValueError(f"solver {solver!r} is not known; allowed: {', '.join(PLAN_SOLVERS)}")
     RobotParams.preset(preset)
     cases = design_cases(grid=grid, ranges=ranges, samples=samples, targets=targets,
-                         horizons=horizons, slopes=slopes, seed=seed)
+                         horizons=horizons, slopes=slopes, seed=seed, preset=preset)
     fn = DesignCase(preset=preset, intervals=intervals, solver=solver, no_slip=no_slip,
                     replay=replay, trajectories=trajectories)
     return run_sweep(fn, cases, criterion=_plan_failed, trajectories=trajectories, **sweep)
