@@ -56,7 +56,8 @@ CASES = {
     "export": ("export --controller", ["export", "--controller"]),
 }
 CAPABILITY = "--horizons 3 --speeds 0.3 --steps 3"
-# new: "compiling NAME: N kB of C in U unit(s), about S s (...)"; old: "compiling NAME (N kB of C..."
+# new: "compiling NAME: N kB of C in U unit(s), about S s (...)";
+# old: "compiling NAME (N kB of C..."
 COMPILING = re.compile(r"compiling (\S+?):? \(?(\d+) kB of C")
 COMPILED = re.compile(r"compiled (\S+) in ([\d.]+) s")
 

@@ -432,8 +432,8 @@ def object_files(units: Sequence[tuple[str, tuple[str, ...]]], what: str = "c_un
     Each object is cached under the key of its text, flags, compiler and machine
     (``part_<key>.o`` with its SHA-256), so a unit shared by several libraries compiles
     once; the missing ones are compiled side by side, at most one per core, after one line
-    naming ``what`` (a name, no spaces) and about how long it takes. For C of one's own linked outside CasADi
-    (the condensed RTI of :mod:`ocp.rti_c`).
+    naming ``what`` (a name, no spaces) and about how long it takes. For C of one's own
+    linked outside CasADi (the condensed RTI of :mod:`ocp.rti_c`).
 
     Raises
     ------

@@ -19,7 +19,8 @@ import numpy as np  # noqa: E402
 
 from .simulation import SimulationResult  # noqa: E402
 
-__all__ = ["MASS_MARKERS", "energy_balance", "fit_layout", "mark_events", "mass_style", "outside_legend",
+__all__ = ["MASS_MARKERS", "energy_balance", "fit_layout", "mark_events", "mass_style",
+           "outside_legend",
            "plot_energy", "plot_masses", "plot_path", "plot_rail_positions", "plot_residual",
            "save_simulation_figures"]
 
